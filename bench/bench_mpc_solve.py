@@ -1,0 +1,147 @@
+"""Benchmark of the MPC solve (eq. 17-18 through CVXPY + Clarabel) along a closed loop.
+
+Runs the MPC in closed loop on the numpy reference plant (``plant_fmu.reference``) along the
+paper's lemniscate (eq. 34) from (2.5, 0, 0), one solve per 0.1 s step, and prints per-solve
+wall times (median, p95, max) for the euler (eq. 16) and zoh discretizations, the time of
+``linearize`` + ``discretize`` alone, and the constructor (canonicalization) time.
+
+    /work/venv/bin/python bench/bench_mpc_solve.py [--solves 500] [--sensitivity]
+
+``--sensitivity`` adds a sweep over the choices the paper leaves open (R, du_max, the
+horizon) with the tracking IAE of each setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+import numpy as np
+import scipy.linalg
+from scipy.integrate import solve_ivp
+
+from controller.model import discretize, linearize
+from controller.mpc import MPC, MPCSettings
+from plant_fmu.reference import RobotParams, coulomb, state_derivative, wheel_matrix
+
+TAU_MAX = 2.0
+
+
+def lemniscate(t: np.ndarray | float) -> np.ndarray:
+    """Eq. (34) and its time derivative: rows [x, y, phi, vx, vy, vphi]."""
+    t = np.asarray(t, dtype=float)
+    return np.stack([
+        3.0 * np.cos(0.1 * t), np.sin(0.2 * t), np.pi / 2 * np.sin(0.1 * t),
+        -0.3 * np.sin(0.1 * t), 0.2 * np.cos(0.2 * t), np.pi / 20 * np.cos(0.1 * t),
+    ], axis=-1)
+
+
+def closed_loop(params: RobotParams, settings: MPCSettings, solves: int) -> dict[str, object]:
+    """Run ``solves`` steps; return solve times, MPC.solve times, errors and failures."""
+    T, n = settings.step, settings.horizon
+    t0 = time.perf_counter()
+    mpc = MPC(params, settings)
+    build_ms = (time.perf_counter() - t0) * 1e3
+    state = np.zeros(10)
+    state[0] = 2.5
+    u_prev = np.zeros(4)
+    solve_ms, call_ms, errors, failures = [], [], [], 0
+    for k in range(solves):
+        t = k * T
+        c0 = time.perf_counter()
+        sol = mpc.solve(state[:6], lemniscate(t + T * np.arange(1, n + 1)), u_prev)
+        call_ms.append((time.perf_counter() - c0) * 1e3)
+        if sol.ok and sol.u is not None:
+            solve_ms.append(sol.solve_ms)
+            u = sol.u[0]
+        else:
+            failures += 1
+            u = u_prev
+        w = wheel_matrix(state[2], params.a) @ state[3:6] / params.r
+        tau = np.clip(u + coulomb(w, params), -TAU_MAX, TAU_MAX)
+        step = solve_ivp(lambda _t, s, tau=tau: state_derivative(s, tau, np.zeros(3), params),
+                         (t, t + T), state, method="LSODA", rtol=1e-8, atol=1e-10)
+        state = step.y[:, -1]
+        u_prev = u
+        errors.append(state[:3] - lemniscate(t + T)[:3])
+    return {"build_ms": build_ms, "solve_ms": np.array(solve_ms), "call_ms": np.array(call_ms),
+            "errors": np.array(errors), "failures": failures}
+
+
+def stats(ms: np.ndarray) -> str:
+    return (f"median {np.median(ms):6.3f}  p95 {np.percentile(ms, 95):6.3f}  "
+            f"max {np.max(ms):7.3f} ms")
+
+
+def time_model(params: RobotParams, repeats: int = 2000) -> None:
+    """Time linearize + discretize per call (and ZOH by a bare expm, for comparison)."""
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(repeats, 6))
+
+    def run(fn) -> float:  # noqa: ANN001
+        t0 = time.perf_counter()
+        for x in states:
+            fn(x)
+        return (time.perf_counter() - t0) / repeats * 1e6
+
+    def expm_zoh(x: np.ndarray) -> None:
+        A, B = linearize(x, params)
+        M = np.zeros((10, 10))
+        M[:6, :6], M[:6, 6:] = 0.1 * A, 0.1 * B
+        scipy.linalg.expm(M)
+
+    lin = run(lambda x: linearize(x, params))
+    eul = run(lambda x: discretize(*linearize(x, params), 0.1, "euler"))
+    zoh = run(lambda x: discretize(*linearize(x, params), 0.1, "zoh"))
+    ex = run(expm_zoh)
+    print(f"linearize                          {lin:7.1f} us/call")
+    print(f"linearize + discretize euler       {eul:7.1f} us/call")
+    print(f"linearize + discretize zoh (c2d)   {zoh:7.1f} us/call   (python-control, used)")
+    print(f"linearize + expm(augmented)        {ex:7.1f} us/call   (scipy, for comparison)")
+
+
+def sensitivity(params: RobotParams, solves: int) -> None:
+    """Tracking IAE (sum |e| T) per axis for the tuning choices the paper leaves open."""
+    base = MPCSettings()
+    cases = [("default (R=0.1, du_max=1, Np=5)", base)]
+    cases += [(f"R={r}", replace(base, R=(r,) * 4)) for r in (0.001, 0.01, 1.0, 10.0)]
+    cases += [(f"du_max={d}", replace(base, du_max=d)) for d in (0.25, 0.5, 2.0)]
+    cases += [(f"Np={n}", replace(base, horizon=n)) for n in (3, 10, 20)]
+    cases += [("euler", replace(base, discretization="euler"))]
+    print(f"\nsensitivity over {solves} steps (nominal plant, lemniscate from (2.5, 0, 0)):")
+    print(f"{'setting':34s} {'IAE x':>8s} {'IAE y':>8s} {'IAE phi':>8s} "
+          f"{'max|e| t>10s':>13s} {'median ms':>10s} {'fail':>5s}")
+    for name, s in cases:
+        r = closed_loop(params, s, solves)
+        e = np.abs(r["errors"])  # type: ignore[arg-type]
+        iae = e.sum(axis=0) * s.step
+        late = e[int(10.0 / s.step):].max() if len(e) > 100 else float("nan")
+        print(f"{name:34s} {iae[0]:8.4f} {iae[1]:8.4f} {iae[2]:8.4f} {late:13.2e} "
+              f"{np.median(r['solve_ms']):10.3f} {r['failures']:5d}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--solves", type=int, default=500)
+    parser.add_argument("--sensitivity", action="store_true")
+    args = parser.parse_args()
+    params = RobotParams()
+    print(f"MPC solve benchmark: {args.solves} closed-loop solves, lemniscate, solver CLARABEL")
+    for disc in ("euler", "zoh"):
+        for warm in (True, False):
+            settings = MPCSettings(discretization=disc, warm_start=warm)
+            r = closed_loop(params, settings, args.solves)
+            err = np.abs(r["errors"]).max(axis=1)  # type: ignore[arg-type]
+            print(f"\n[{disc}, warm_start={warm}] build+compile {r['build_ms']:.1f} ms, "
+                  f"failures {r['failures']}, max pose error after 10 s {err[100:].max():.2e}")
+            print(f"  problem.solve  {stats(r['solve_ms'])}")  # type: ignore[arg-type]
+            print(f"  MPC.solve      {stats(r['call_ms'])}")  # type: ignore[arg-type]
+    print()
+    time_model(params)
+    if args.sensitivity:
+        sensitivity(params, args.solves)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,181 @@
+"""The co-simulation master: drives the plant FMU through FMPy's ``FMU2Slave``.
+
+Each communication step (DESIGN.md section 5): read the FMU's outputs, pass them through
+the sensor model, step the controller, log one row (flushed at once, so an interrupted run
+leaves a readable log), set ``tau1..tau4`` and the disturbance ``fx fy fw``, ``doStep``.
+"""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+from tqdm import tqdm
+
+from controller.compose import Measurement, build_controller
+from controller.metrics import compute_metrics
+from mwmr.files import write_json_atomic
+from plant_fmu.build import fmu_path
+from plant_fmu.reference import RobotParams
+
+INPUTS = ["tau1", "tau2", "tau3", "tau4", "fx", "fy", "fw"]
+OUTPUTS = ["x", "y", "phi", "vx", "vy", "vphi", "w1", "w2", "w3", "w4",
+           "theta1", "theta2", "theta3", "theta4"]
+LOG_COLUMNS = [
+    "time", "x", "y", "phi", "vx", "vy", "vphi", "x_ref", "y_ref", "phi_ref",
+    "tau1", "tau2", "tau3", "tau4", "w1", "w2", "w3", "w4",
+    "theta1", "theta2", "theta3", "theta4", "fx", "fy", "fw",
+    "fx_hat", "fy_hat", "fw_hat", "triggered", "qp_failed", "solve_ms",
+    "x_true", "y_true", "phi_true",
+]
+"""Log columns. ``x y phi theta* w*`` are what the sensors report (noise, quantization);
+``x_true y_true phi_true`` the plant's pose; ``vx vy vphi`` the plant's wheel-driven velocity."""
+
+
+class RunError(RuntimeError):
+    """A failure during a run (FMU error); the log up to the failure is on disk."""
+
+
+@dataclass
+class RunResult:
+    """A finished run: its log as a DataFrame and its metrics (DESIGN.md section 5)."""
+
+    log: pd.DataFrame
+    metrics: dict
+
+
+class Sensors:
+    """Pose noise and encoder quantization from the scenario's [sensors] section."""
+
+    def __init__(self, pose_noise, encoder_counts: int, step: float, seed: int) -> None:
+        self.pose_noise = np.asarray(pose_noise, dtype=float)
+        self.resolution = 2 * np.pi / encoder_counts if encoder_counts else 0.0
+        self.step = step
+        self.rng = np.random.default_rng(seed)
+        self._theta_prev: np.ndarray | None = None
+
+    def measure(self, outputs: np.ndarray) -> Measurement:
+        """Turn the FMU's outputs (in OUTPUTS order) into a measurement."""
+        pose = outputs[0:3] + self.pose_noise * self.rng.standard_normal(3)
+        w = outputs[6:10]
+        theta = outputs[10:14]
+        if self.resolution:
+            theta = np.round(theta / self.resolution) * self.resolution
+        avg = w if self._theta_prev is None else (theta - self._theta_prev) / self.step
+        self._theta_prev = theta
+        # Quantized encoders give speed only as an increment; ideal ones report w directly.
+        speed = avg if self.resolution else w
+        return Measurement(pose=pose, theta=theta, wheel_speed=speed, wheel_speed_avg=avg)
+
+
+def _open_fmu(fmu: Path, start_values: dict[str, float], instance: str) -> tuple:
+    md = read_model_description(str(fmu))
+    unzipdir = extract(str(fmu))
+    refs = {v.name: v.valueReference for v in md.modelVariables}
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance)
+    slave.instantiate()
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    reals = {k: v for k, v in start_values.items() if k != "model_variant"}
+    slave.setReal([refs[k] for k in reals], list(reals.values()))
+    if "model_variant" in start_values:
+        slave.setInteger([refs["model_variant"]], [int(start_values["model_variant"])])
+    slave.exitInitializationMode()
+    return slave, refs, unzipdir
+
+
+def run_scenario(
+    scenario,
+    controller: str,
+    out_dir: Path | None = None,
+    params: RobotParams | None = None,
+    progress: bool = True,
+    fmu: Path | None = None,
+) -> RunResult:
+    """Co-simulate ``scenario`` with the named controller.
+
+    params: the controller's model of the robot; default the plant's true parameters.
+    out_dir: where ``log.csv`` and ``metrics.json`` go (None: a temporary folder, removed).
+    Raises RunError after an FMU error, with the log flushed up to the failing step.
+    """
+    sim = scenario.simulation
+    steps = int(round(sim.duration / sim.step))
+    plant_values = scenario.plant.fmu_start_values()
+    params = params or RobotParams.from_fmu_names(plant_values)
+    ctrl = build_controller(controller, scenario, params)
+    sensors = Sensors(scenario.sensors.pose_noise, scenario.sensors.encoder_counts, sim.step,
+                      sim.seed)
+    ref = scenario.reference
+    keep = out_dir is not None
+    out = Path(out_dir) if keep else Path(tempfile.mkdtemp(prefix="mwmr-run-"))
+    out.mkdir(parents=True, exist_ok=True)
+    slave, refs, unzipdir = _open_fmu(fmu or fmu_path(), plant_values, controller)
+    in_refs = [refs[n] for n in INPUTS]
+    out_refs = [refs[n] for n in OUTPUTS]
+    times = np.arange(steps) * sim.step
+    disturbance = scenario.disturbance.evaluate(times)
+    pose_ref = np.column_stack([ref.x(times), ref.y(times), ref.phi(times)])
+    cpu = 0.0
+    wall0 = time.perf_counter()
+    failure = None
+    try:
+        with open(out / "log.csv", "w", newline="", buffering=1) as fh:
+            writer = csv.writer(fh)
+            writer.writerow(LOG_COLUMNS)
+            for k in tqdm(range(steps), desc=f"{controller}", unit="step", delay=2.0,
+                          disable=not progress, leave=False):
+                outputs = np.array(slave.getReal(out_refs))
+                meas = sensors.measure(outputs)
+                c0 = time.process_time()
+                if k == 0:
+                    ctrl.reset(meas)
+                res = ctrl.step(k, meas)
+                cpu += time.process_time() - c0
+                writer.writerow([
+                    f"{times[k]:.10g}", *meas.pose, *outputs[3:6], *pose_ref[k], *res.tau,
+                    *meas.wheel_speed, *meas.theta, *disturbance[k], *res.f_hat,
+                    int(res.triggered), int(res.qp_failed),
+                    "" if res.solve_ms is None else f"{res.solve_ms:.4f}", *outputs[0:3],
+                ])
+                fh.flush()
+                try:
+                    slave.setReal(in_refs, [*res.tau, *disturbance[k]])
+                    slave.doStep(currentCommunicationPoint=times[k],
+                                 communicationStepSize=sim.step)
+                except FMICallException as exc:
+                    failure = f"FMU error at t = {times[k]:g} s: {exc}"
+                    break
+    finally:
+        try:
+            slave.terminate()
+        except FMICallException:
+            pass
+        slave.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
+    log = pd.read_csv(out / "log.csv")
+    if failure is not None:
+        raise RunError(f"{failure}; log up to that step in {out / 'log.csv'}")
+    metrics = compute_metrics(log, sim.step)
+    metrics.update(
+        controller=controller,
+        scenario=str(scenario.source),
+        qp_failures=ctrl.qp_failures,
+        observer_failures=ctrl.observer_failures,
+        controller_cpu_s=cpu,
+        wall_s=time.perf_counter() - wall0,
+    )
+    if keep:
+        write_json_atomic(out / "metrics.json", metrics)
+    else:
+        shutil.rmtree(out, ignore_errors=True)
+    return RunResult(log=log, metrics=metrics)

@@ -1,0 +1,32 @@
+"""Run metrics (DESIGN.md section 5): IAE, ISE per axis, triggers, solve times."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+AXES = ("x", "y", "phi")
+
+
+def compute_metrics(log: pd.DataFrame, step: float) -> dict:
+    """Metrics of one run from its log.
+
+    ``IAE = sum |e| T`` and ``ISE = sum e^2 T`` per axis, with e the plant's true pose minus
+    the reference; ``triggers`` (TT) is the number of steps at which the MPC was solved.
+    """
+    iae, ise = {}, {}
+    for axis in AXES:
+        e = (log[f"{axis}_true"] - log[f"{axis}_ref"]).to_numpy()
+        iae[axis] = float(np.sum(np.abs(e)) * step)
+        ise[axis] = float(np.sum(e**2) * step)
+    solve = log["solve_ms"].dropna().to_numpy()
+    stats = ({"median": float(np.median(solve)), "p95": float(np.percentile(solve, 95)),
+              "max": float(solve.max())} if solve.size else
+             {"median": None, "p95": None, "max": None})
+    return {
+        "steps": int(len(log)),
+        "triggers": int(log["triggered"].sum()),
+        "iae": iae,
+        "ise": ise,
+        "mpc_solve_ms": stats,
+    }

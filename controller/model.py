@@ -1,0 +1,163 @@
+"""Prediction model of the MPC: the paper's eq. (12)-(16) on the Newton-Euler plant.
+
+State ``x = [x, y, phi, vx, vy, vphi]`` (pose in the world frame and the wheel-driven world
+velocity ``v``), input ``u = tau - Fc(w)`` (eq. 12: the torques with the Coulomb friction
+removed; the controller adds ``Fc_hat(w)`` back as a feed-forward). The continuous model is
+(DESIGN.md section 2; the physics lives in :mod:`plant_fmu.reference`, imported, not copied)::
+
+    p_dot = v + R(phi) f_hat
+    v_dot = Mq^-1 (1/r) F(phi)^T (u - D_theta F(phi) v / r) - c vphi [vy, -vx, 0]
+
+with ``Mq`` the constant generalized mass matrix, ``F(phi)`` the wheel matrix of eq. (11),
+``c`` the gyroscopic coefficient (``(4Jw/r^2) / (m + 4Jw/r^2)`` for Newton-Euler, 1 for the
+paper's eq. 10, selected by ``RobotParams.model_variant``) and ``f_hat`` the body-frame
+velocity-disturbance estimate of an observer (eq. 23-31), held constant over the horizon.
+
+Linearization (eq. 13) follows the paper's *frozen* form: ``phi`` and ``vphi`` are frozen at
+the trigger instant, which makes the model linear (``x_dot = A x + B u``, no affine term) and
+exact at the linearization point: ``A x0 + B u = f(x0, u)`` for every ``u``.  Discretization
+is either the paper's forward Euler (eq. 16) or an exact zero-order hold of the frozen model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import control
+import numpy as np
+
+from plant_fmu.reference import (
+    RobotParams,
+    gyro_coefficient,
+    mass_matrix,
+    rotation,
+    velocity_derivative,
+    wheel_matrix,
+)
+
+N_X = 6
+"""Number of prediction-model states ``[x, y, phi, vx, vy, vphi]``."""
+N_U = 4
+"""Number of inputs ``u = tau - Fc(w)``, one per wheel."""
+
+DISCRETIZATIONS = ("euler", "zoh")
+"""Accepted values of ``method`` in :func:`discretize`."""
+
+# S v = [vy, -vx, 0]: the gyroscopic direction of DESIGN.md section 2 (F^T Fdot = 4 vphi S).
+_GYRO_S = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+
+
+def input_matrix(phi: float, p: RobotParams) -> np.ndarray:
+    """Velocity block of B in eq. (13): ``Mq^-1 F(phi)^T / r``, 3x4.
+
+    Maps the four wheel inputs ``u`` [N m] to the world-frame acceleration ``v_dot``. It is the
+    Newton-Euler equivalent of the paper's ``r F+(phi) M^-1`` (they agree exactly, DESIGN.md
+    section 2).
+    """
+    F = wheel_matrix(phi, p.a)
+    return (F.T / p.r) / np.diag(mass_matrix(p))[:, None]
+
+
+def viscous_matrix(p: RobotParams) -> np.ndarray:
+    """Viscous block ``Mq^-1 D_theta F^T F / r^2`` of eq. (13), 3x3 and constant.
+
+    ``F(phi)^T F(phi) = diag(4, 4, 4 a^2)`` does not depend on ``phi`` (``F = F0 R(phi)^T`` and
+    ``F0^T F0`` is diagonal with equal translational entries), so this block, the paper's
+    ``D_theta F+ M^-1 F``, is the same at every trigger.
+    """
+    F = wheel_matrix(0.0, p.a)
+    return p.D_theta * (F.T @ F) / p.r**2 / np.diag(mass_matrix(p))[:, None]
+
+
+def linearize(x: np.ndarray, p: RobotParams) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous-time matrices A (6x6) and B (6x4) of eq. (12)-(13) at the state ``x``.
+
+    ``A = [[0, E], [0, -(c vphi0 S + V)]]`` and ``B = [[0], [Mq^-1 F(phi0)^T / r]]`` with
+    ``E`` the 3x3 identity (pose rate = velocity), ``V`` the constant viscous block of
+    :func:`viscous_matrix`, ``S v = [vy, -vx, 0]`` and ``c`` the gyroscopic coefficient.
+
+    Form of the gyroscopic term: the paper's *frozen-vphi* form, not the exact Jacobian.
+    ``-c vphi S v`` is written as ``-(c vphi0 S) v`` with ``vphi0 = x[5]``, so ``A x`` is
+    linear in ``x``, no affine term is needed, and the model is exact at the trigger state
+    (``A x0 + B u`` equals the nonlinear ``x_dot``). The exact Jacobian would add the column
+    ``-c S v0`` on ``vphi`` and need the affine term ``+c vphi0 S v0``; the difference is of
+    order ``c |v| |vphi - vphi0|``, below 1e-3 m/s^2 for the paper's trajectories (c = 0.29,
+    |v| < 0.4 m/s, vphi changing by < 0.01 rad/s over a 0.5 s horizon). ``phi`` is frozen in
+    ``B`` (the paper's LTV model); ``x[0:2]`` and ``x[3:5]`` do not enter A or B.
+
+    x: (6,) state ``[x, y, phi, vx, vy, vphi]``; p: robot parameters (``model_variant``
+    selects Newton-Euler or eq. 10 through ``c``).
+    """
+    x = np.asarray(x, dtype=float)
+    if x.shape != (N_X,):
+        raise ValueError(f"linearize: x must have shape (6,), got {x.shape}")
+    phi, vphi = float(x[2]), float(x[5])
+    A = np.zeros((N_X, N_X))
+    A[0:3, 3:6] = np.eye(3)
+    A[3:6, 3:6] = -(gyro_coefficient(p) * vphi * _GYRO_S + viscous_matrix(p))
+    B = np.zeros((N_X, N_U))
+    B[3:6, :] = input_matrix(phi, p)
+    return A, B
+
+
+def discretize(
+    A: np.ndarray, B: np.ndarray, T: float, method: str = "zoh"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Discrete-time matrices ``(G, H)`` of eq. (15), ``x_{k+1} = G x_k + H u_k``.
+
+    method:
+      * ``"euler"``: the paper's eq. (16), ``G = E + T A``, ``H = T B`` (E: identity);
+      * ``"zoh"``: exact zero-order hold of the frozen model, ``G = exp(A T)``,
+        ``H = int_0^T exp(A s) ds B``, through python-control's ``c2d`` (the project's
+        linear-systems library; about 0.15 ms per call against 0.02 ms for a bare
+        ``scipy.linalg.expm`` of the augmented matrix, identical to 1e-12; kept because it
+        is under 10 % of a ~2 ms QP solve, see ``bench/bench_mpc_solve.py``).
+
+    A: (n, n), B: (n, m), T: sampling time [s] (> 0).
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    if not (np.isfinite(T) and T > 0.0):
+        raise ValueError(f"discretize: T must be a positive finite number, got {T!r}")
+    n, m = B.shape
+    if method == "euler":
+        return np.eye(n) + T * A, T * B
+    if method == "zoh":
+        sys_d = control.c2d(control.ss(A, B, np.eye(n), np.zeros((n, m))), T, method="zoh")
+        return np.asarray(sys_d.A), np.asarray(sys_d.B)
+    raise ValueError(f"discretize: unknown method {method!r}; allowed: {DISCRETIZATIONS}")
+
+
+def disturbance_offset(phi: float, f_hat: np.ndarray | None, T: float) -> np.ndarray:
+    """Known additive term ``d`` (6,) of ``x_{k+1} = G x_k + H u_k + d``.
+
+    ``d = [T R(phi) f_hat, 0, 0, 0]``: the body-frame disturbance estimate (eq. 23-24) moves
+    the pose only (DESIGN.md section 4, ``p_{k+1} = p_k + T (v_k + R f_hat)``). ``phi`` is
+    frozen at the trigger instant like in ``B``. For ``"euler"`` this is eq. (16) applied to
+    ``p_dot = v + R f_hat``; for ``"zoh"`` it is also exact for the frozen model, because the
+    pose columns of ``A`` are zero: ``int_0^T exp(A s) ds`` acts as ``T E`` on the pose rows
+    of a pose-only input. ``f_hat=None`` means no disturbance.
+    """
+    d = np.zeros(N_X)
+    if f_hat is not None:
+        d[0:3] = T * (rotation(phi) @ np.asarray(f_hat, dtype=float))
+    return d
+
+
+def model_derivative(
+    x: np.ndarray, u: np.ndarray, p: RobotParams, f_hat: np.ndarray | None = None
+) -> np.ndarray:
+    """Nonlinear prediction model ``x_dot = f(x, u)`` (6,) in the input ``u = tau - Fc``.
+
+    The plant of :mod:`plant_fmu.reference` with the Coulomb friction removed (it is
+    compensated by the feed-forward), plus the pose disturbance ``R(phi) f_hat``. Useful to
+    check the linearization; the MPC itself only uses :func:`linearize`.
+    """
+    x = np.asarray(x, dtype=float)
+    frictionless = replace(p, fc=(0.0, 0.0, 0.0, 0.0))
+    out = np.empty(N_X)
+    out[0:3] = x[3:6]
+    if f_hat is not None:
+        out[0:3] += rotation(x[2]) @ np.asarray(f_hat, dtype=float)
+    out[3:6] = velocity_derivative(x[2], x[3:6], np.asarray(u, dtype=float), frictionless)
+    return out

@@ -1,0 +1,204 @@
+"""The disturbance-observer interface and what the observers share.
+
+Model (eq. 23-26): the pose ``z = p = [x, y, phi]`` obeys
+
+    z_dot = B_bar(phi) w + D(phi) f                                           (25)
+    B_bar(phi) = R(phi) J_r  (3x4, eq. 26),    D(phi) = R(phi)  (3x3)
+
+with ``w`` the four wheel speeds [rad/s], ``J_r`` the body Jacobian of eq. (2) and ``f`` the
+body-frame velocity disturbance ``[fx, fy, fw]`` [m/s, m/s, rad/s] (eq. 23-24).  An observer
+is fed, once per communication step, the measured pose at the new sample ``t`` and the average
+wheel speeds over ``[t - dt, t]`` (encoder angle increment / dt) and returns ``f_hat(t)``.
+
+Sampled-data convention of the continuous-time observers (SMO, ESO): inside one update the
+observer integrates its ODE over ``[t - dt, t]`` in ``substeps`` equal sub-steps of
+``h = dt / substeps``.  Between samples the measured pose is taken as the straight line from the
+previous to the current measurement (the heading too), and the wheel speeds are held at their
+interval average.  The correction term (the part with the observer gain) is explicit Euler at
+the start of each sub-step; the known feed-forward ``B_bar(phi) w`` uses the interpolated
+heading at the sub-step's midpoint.
+
+Headings are unwrapped internally: a measured ``phi`` that jumps by about ``2 pi`` (a sensor
+that wraps to ``(-pi, pi]``) continues the previous heading, so nothing in an observer sees the
+branch cut (this assumes ``|phi_dot| dt < pi``).
+
+Divergence: when an internal state or the estimate becomes non-finite or larger than
+``divergence_limit`` the observer raises :class:`ObserverDiverged`, sets ``healthy = False``
+and ``estimate`` to zero (no compensation is the safe fallback); it stays in that state, every
+further ``update`` raising again, until :meth:`DisturbanceObserver.reset`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from plant_fmu.reference import RobotParams, body_jacobian, rotation
+
+__all__ = [
+    "DisturbanceObserver",
+    "ObserverDiverged",
+    "ObserverSettings",
+    "wrap_angle",
+]
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
+    """Angle(s) mapped to ``[-pi, pi)``."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+class ObserverDiverged(RuntimeError):
+    """An observer's state or estimate became non-finite or absurdly large.
+
+    ``observer``: its name; ``value``: the offending vector; ``time_index``: number of
+    updates since the last reset when it happened.
+    """
+
+    def __init__(self, observer: str, message: str, value: np.ndarray, time_index: int) -> None:
+        super().__init__(f"{observer} observer diverged after {time_index} updates: {message}")
+        self.observer = observer
+        self.value = np.array(value, dtype=float)
+        self.time_index = time_index
+
+
+@dataclass(frozen=True)
+class ObserverSettings:
+    """Observer parameters for :func:`controller.observers.make_observer`.
+
+    smo_k1, smo_k2, smo_k3: SMO gains of eq. (28), diagonal entries (scalars or 3-tuples); the
+    paper's ``K1 = K2 = 5 I``, ``K3 = 0.001 I``.  substeps: sub-steps per update for the SMO
+    and ESO (DESIGN.md section 4 pitfall).  eso_bandwidth: ESO pole ``w0`` [1/s].  ekf_q_f:
+    spectral density of the EKF's disturbance random walk [(m/s)^2/s]; ekf_pose_std: the
+    measurement noise standard deviations ``[m, m, rad]``; ekf_q_pose: per-step pose process
+    noise variances ``[m^2, m^2, rad^2]`` (``None``: a small floor).
+    """
+
+    smo_k1: float | tuple[float, float, float] = 5.0
+    smo_k2: float | tuple[float, float, float] = 5.0
+    smo_k3: float | tuple[float, float, float] = 0.001
+    substeps: int = 10
+    eso_bandwidth: float = 5.0
+    ekf_q_f: float = 1e-4
+    ekf_pose_std: tuple[float, float, float] = (1e-4, 1e-4, 1e-4)
+    ekf_q_pose: float | tuple[float, float, float] | None = None
+
+
+def as_gain(name: str, value: float | np.ndarray, allow_zero: bool = False) -> np.ndarray:
+    """A diagonal gain given as a scalar or a 3-vector, as a (3,) array, checked positive."""
+    g = np.broadcast_to(np.asarray(value, dtype=float), (3,)).copy()
+    if not np.all(np.isfinite(g)) or np.any(g < 0.0) or (not allow_zero and np.any(g == 0.0)):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be finite and {bound} (scalar or 3 entries), got {value!r}")
+    return g
+
+
+class DisturbanceObserver(ABC):
+    """Estimates the body-frame disturbance ``f`` of eq. (23-24) from pose and wheel speeds.
+
+    Use: ``reset(first_pose)`` once, then ``update(pose, wheel_speed_avg, dt)`` each step.
+    ``estimate`` holds the last ``f_hat`` (zero after reset); ``healthy`` is False after a
+    divergence (see the module docstring).
+    """
+
+    name: str = "abstract"
+
+    def __init__(self, params: RobotParams, divergence_limit: float = 1e3) -> None:
+        if not (np.isfinite(divergence_limit) and divergence_limit > 0.0):
+            raise ValueError(f"divergence_limit must be finite and > 0, got {divergence_limit!r}")
+        self.params = params
+        #: J_r of eq. (2), 3x4: body velocity from wheel speeds.
+        self.J_r = body_jacobian(params.r, params.a)
+        self.divergence_limit = float(divergence_limit)
+        self.estimate = np.zeros(3)
+        self.healthy = True
+        self.updates = 0
+        self._z: np.ndarray | None = None  # last measured pose, heading unwrapped
+
+    # -- public interface --------------------------------------------------------------------
+    def reset(self, pose: np.ndarray) -> None:
+        """Start from the first measured pose ``[x, y, phi]``; the estimate ``f_hat`` is 0."""
+        z = self._check_vector("pose", pose, 3)
+        self._z = z.copy()
+        self.estimate = np.zeros(3)
+        self.healthy = True
+        self.updates = 0
+        self._reset(z)
+
+    def update(self, pose: np.ndarray, wheel_speed: np.ndarray, dt: float) -> np.ndarray:
+        """Advance to the new sample ``t`` and return ``f_hat(t)`` (3,), body frame.
+
+        pose: measured ``[x, y, phi]`` at ``t``; wheel_speed: (4,) average wheel speeds over
+        ``[t - dt, t]`` [rad/s]; dt: the interval [s], > 0.
+        """
+        if self._z is None:
+            raise RuntimeError(f"{self.name} observer: call reset(pose) before update()")
+        if not self.healthy:
+            raise ObserverDiverged(self.name, "observer is diverged; reset() it first",
+                                   self.estimate, self.updates)
+        z_new = self._check_vector("pose", pose, 3)
+        w = self._check_vector("wheel_speed", wheel_speed, 4)
+        dt = float(dt)
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be finite and > 0, got {dt!r}")
+        z_prev = self._z
+        z_new[2] = z_prev[2] + wrap_angle(z_new[2] - z_prev[2])  # unwrap the heading
+        self.updates += 1
+        f_hat = np.asarray(self._update(z_prev, z_new, w, dt), dtype=float)
+        self._z = z_new
+        self._check_health(f_hat)
+        self.estimate = f_hat
+        return f_hat.copy()
+
+    # -- for subclasses ----------------------------------------------------------------------
+    @abstractmethod
+    def _reset(self, z: np.ndarray) -> None:
+        """Initialise the internal state from the first pose ``z`` (heading as measured)."""
+
+    @abstractmethod
+    def _update(self, z_prev: np.ndarray, z_new: np.ndarray, w: np.ndarray,
+                dt: float) -> np.ndarray:
+        """Integrate over one interval from measurement ``z_prev`` to ``z_new`` (headings
+        continuous) with held wheel speeds ``w``; return ``f_hat`` at the end."""
+
+    def _internal_state(self) -> np.ndarray:
+        """Internal quantities checked for divergence besides the estimate."""
+        return np.zeros(0)
+
+    def _interpolated_heading(self, z_prev: np.ndarray, z_new: np.ndarray,
+                              fraction: np.ndarray) -> np.ndarray:
+        """Measured heading on the straight line between the samples at ``fraction`` in
+        [0, 1] of the interval."""
+        return z_prev[2] + fraction * (z_new[2] - z_prev[2])
+
+    def _body_velocity(self, w: np.ndarray) -> np.ndarray:
+        """``J_r w`` (eq. 2): the wheel-driven body velocity [m/s, m/s, rad/s]."""
+        return self.J_r @ w
+
+    @staticmethod
+    def _rotation(phi: float) -> np.ndarray:
+        """R(phi) of eq. (3) = D(phi) of eq. (25)."""
+        return rotation(phi)
+
+    def _check_health(self, f_hat: np.ndarray) -> None:
+        values = np.concatenate([np.ravel(f_hat), np.ravel(self._internal_state())])
+        if not np.all(np.isfinite(values)):
+            self._fail("non-finite state or estimate", values)
+        if np.max(np.abs(values), initial=0.0) > self.divergence_limit:
+            self._fail(f"|state or estimate| > {self.divergence_limit:g}", values)
+
+    def _fail(self, message: str, values: np.ndarray) -> None:
+        self.healthy = False
+        self.estimate = np.zeros(3)
+        raise ObserverDiverged(self.name, message, values, self.updates)
+
+    def _check_vector(self, name: str, value: np.ndarray, size: int) -> np.ndarray:
+        v = np.array(value, dtype=float).reshape(-1)
+        if v.size != size:
+            raise ValueError(f"{self.name} observer: {name} must have {size} entries, "
+                             f"got shape {np.shape(value)}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{self.name} observer: non-finite {name} {v}")
+        return v

@@ -1,0 +1,152 @@
+"""Extended Kalman filter baseline: the pose augmented with the disturbance as a random walk.
+
+State ``x = [x, y, phi, fx, fy, fw]`` (6,): world-frame pose and body-frame disturbance ``f``
+of eq. (23-24).  Built on ``filterpy.kalman.ExtendedKalmanFilter``; the prediction is
+nonlinear and done here (filterpy's ``predict()`` is linear in ``F`` and ``B``), the update is
+filterpy's ``update`` with an angle-wrapping residual.
+
+Process model over one interval ``dt`` with the average wheel speeds ``w`` (eq. 24, midpoint
+rotation):
+
+    v       = J_r w + f                       body velocity incl. disturbance
+    phi_m   = phi + dt v_phi / 2              heading at the interval's midpoint
+    p'      = p + dt R(phi_m) v
+    f'      = f                               (random walk)
+
+Jacobian ``F_j = d x' / d x`` (6x6): identity plus ``dt R'(phi_m) v`` in the heading column of the
+pose rows, ``dt R(phi_m)`` in the ``f`` columns of the pose rows and ``dt^2/2 R'(phi_m) v`` added in
+the ``fw`` column (``phi_m`` depends on ``fw``); ``R' = dR/dphi``.
+
+Noise: ``Q = blockdiag(Q_pose, q_f dt I)`` where ``q_f`` is the spectral density of the random
+walk [(m/s)^2/s] (the cross terms of the exact discretisation, O(dt^2 q_f), are neglected);
+``Q_pose = diag(q_pose)`` per-step pose variances (e.g. :func:`encoder_pose_noise`), by default
+a floor of ``(1e-4)^2``.  Measurement ``z = [x, y, phi]``, ``H = [I 0]``,
+``R = diag(pose_std^2)``.  Initial covariance: pose ``diag(pose_std^2)``, disturbance
+``(0.3 m/s)^2 I`` (0.3 is above the largest disturbance of eq. 35, 0.235 m/s: a prior that
+does not stiffen the start).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from plant_fmu.reference import RobotParams
+
+from .base import DisturbanceObserver, wrap_angle
+
+__all__ = ["EKFObserver", "encoder_pose_noise", "pose_residual"]
+
+#: Prior standard deviation of each disturbance component at reset [m/s, m/s, rad/s].
+F_PRIOR_STD = 0.3
+#: Default per-step pose process-noise standard deviation when none is given [m, m, rad].
+POSE_NOISE_FLOOR = 1e-4
+
+_H = np.hstack([np.eye(3), np.zeros((3, 3))])
+
+
+def pose_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+    """Measurement residual ``z - h(x)`` with the heading difference wrapped to [-pi, pi)."""
+    y = np.asarray(z, dtype=float) - np.asarray(hx, dtype=float)
+    y[2] = wrap_angle(y[2])
+    return y
+
+
+def encoder_pose_noise(params: RobotParams, quantum: float) -> np.ndarray:
+    """Per-step pose variances ``[m^2, m^2, rad^2]`` caused by encoder quantisation.
+
+    Each wheel angle is rounded to ``quantum`` [rad] (uniform error, variance q^2/12), so an
+    angle increment has variance ``q^2/6``; the pose increment ``R J_r dtheta`` then has the
+    covariance ``(q^2/6) R J_r J_r^T R^T = (q^2/6)(r^2/4) diag(1, 1, 1/a^2)`` (rotation
+    invariant).  Correlation between consecutive increments is neglected.
+    """
+    q2 = float(quantum) ** 2 / 6.0
+    return q2 * params.r**2 / 4.0 * np.array([1.0, 1.0, 1.0 / params.a**2])
+
+
+class EKFObserver(DisturbanceObserver):
+    """EKF with state ``[x, y, phi, fx, fy, fw]`` (see the module docstring).
+
+    params: robot geometry (``J_r``); q_f: random-walk spectral density of ``f``; pose_std:
+    measurement noise standard deviations ``[m, m, rad]``; q_pose: per-step pose process
+    variances (scalar or 3 entries) or ``None`` for the floor ``(1e-4)^2``.
+    """
+
+    name = "ekf"
+
+    def __init__(self, params: RobotParams, q_f: float = 1e-4,
+                 pose_std: tuple[float, float, float] | np.ndarray = (1e-4, 1e-4, 1e-4),
+                 q_pose: float | np.ndarray | None = None,
+                 divergence_limit: float = 1e3) -> None:
+        super().__init__(params, divergence_limit)
+        q_f = float(q_f)
+        if not (np.isfinite(q_f) and q_f > 0.0):
+            raise ValueError(f"q_f must be finite and > 0, got {q_f!r}")
+        std = np.broadcast_to(np.asarray(pose_std, dtype=float), (3,)).copy()
+        if not (np.all(np.isfinite(std)) and np.all(std > 0.0)):
+            raise ValueError(f"pose_std must be finite and > 0, got {pose_std!r}")
+        if q_pose is None:
+            qp = np.full(3, POSE_NOISE_FLOOR**2)
+        else:
+            qp = np.broadcast_to(np.asarray(q_pose, dtype=float), (3,)).copy()
+            if not (np.all(np.isfinite(qp)) and np.all(qp >= 0.0)):
+                raise ValueError(f"q_pose must be finite and >= 0, got {q_pose!r}")
+        self.q_f = q_f
+        self.pose_std = std
+        self.q_pose = qp
+        #: measurement noise covariance R = diag(pose_std^2)
+        self.R_meas = np.diag(std**2)
+        self.ekf = ExtendedKalmanFilter(dim_x=6, dim_z=3)
+        self._reset(np.zeros(3))
+
+    def _reset(self, z: np.ndarray) -> None:
+        self.ekf.x = np.concatenate([z, np.zeros(3)])
+        self.ekf.P = np.diag(np.concatenate([self.pose_std**2, np.full(3, F_PRIOR_STD**2)]))
+        self.ekf.R = self.R_meas.copy()
+        self.ekf.y = np.zeros(3)
+
+    def transition(self, x: np.ndarray, w: np.ndarray, dt: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """The midpoint propagation ``x' = g(x, w)`` and its Jacobian ``F_j`` (6x6)."""
+        phi, f = x[2], x[3:6]
+        v = self._body_velocity(w) + f  # body velocity incl. disturbance
+        phi_m = phi + 0.5 * dt * v[2]
+        c, s = np.cos(phi_m), np.sin(phi_m)
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        drot = np.array([[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 0.0]])  # dR/dphi
+        x_new = x.copy()
+        x_new[:3] = x[:3] + dt * rot @ v
+        F = np.eye(6)
+        dv = dt * drot @ v
+        F[:3, 2] += dv
+        F[:3, 3:6] = dt * rot
+        F[:3, 5] += 0.5 * dt * dv
+        return x_new, F
+
+    def process_noise(self, dt: float) -> np.ndarray:
+        """``Q = blockdiag(diag(q_pose), q_f dt I)`` (6x6)."""
+        return np.diag(np.concatenate([self.q_pose, np.full(3, self.q_f * dt)]))
+
+    def _update(self, z_prev: np.ndarray, z_new: np.ndarray, w: np.ndarray,
+                dt: float) -> np.ndarray:
+        ekf = self.ekf
+        # predict (nonlinear, done here)
+        x_pred, F = self.transition(np.asarray(ekf.x, dtype=float).reshape(-1), w, dt)
+        ekf.F = F
+        ekf.Q = self.process_noise(dt)
+        ekf.x = x_pred
+        ekf.P = F @ ekf.P @ F.T + ekf.Q
+        ekf.x_prior, ekf.P_prior = ekf.x.copy(), ekf.P.copy()
+        # update (filterpy), heading residual wrapped
+        ekf.update(z_new, HJacobian=lambda _x: _H, Hx=lambda x: x[:3], R=self.R_meas,
+                   residual=pose_residual)
+        ekf.P = 0.5 * (ekf.P + ekf.P.T)
+        return np.asarray(ekf.x[3:6], dtype=float).copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Posterior covariance of ``f_hat`` (3x3)."""
+        return np.array(self.ekf.P[3:6, 3:6])
+
+    def _internal_state(self) -> np.ndarray:
+        return np.concatenate([np.ravel(self.ekf.y), np.sqrt(np.abs(np.diag(self.ekf.P)))])

@@ -1,0 +1,79 @@
+"""Linear extended state observer (the ESO of the paper's ESO-ETMPC, its ref. 28).
+
+Extended state ``[z_hat, d_hat]`` (6,): estimated pose and estimated world-frame disturbance
+``d = D(phi) f = R(phi) f`` of eq. (25).  With the measured pose ``z``:
+
+    z_hat_dot = B_bar(phi) w + d_hat + 2 w0 (z - z_hat)
+    d_hat_dot = w0^2 (z - z_hat)
+
+(bandwidth parametrisation: the error ``[z - z_hat, d - d_hat]`` has the characteristic
+polynomial ``(lambda + w0)^2`` per axis, both poles at ``-w0``), and ``f_hat = R(phi)^T d_hat``
+with the measured heading at the end of the interval.
+
+The disturbance is modelled constant in the world frame; a body-frame disturbance seen by a
+turning robot rotates in that frame, and the ESO follows a ramp ``d_dot`` with the lag
+``2 d_dot / w0`` (the EKF, which models ``f`` in the body frame, does not have this lag).
+Integrated with ``substeps`` explicit Euler sub-steps (see ``base``); the sub-step error
+multiplier is ``1 - w0 h`` (double), stable for ``w0 h < 2`` and monotone for ``w0 h < 1``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from plant_fmu.reference import RobotParams
+
+from .base import DisturbanceObserver
+
+__all__ = ["ExtendedStateObserver"]
+
+
+class ExtendedStateObserver(DisturbanceObserver):
+    """Linear ESO with bandwidth ``w0`` [1/s] (both error poles at ``-w0``).
+
+    params: robot geometry (``B_bar`` of eq. 26); bandwidth: ``w0``; substeps: sub-steps per
+    update.
+    """
+
+    name = "eso"
+
+    def __init__(self, params: RobotParams, bandwidth: float = 5.0, substeps: int = 10,
+                 divergence_limit: float = 1e3) -> None:
+        super().__init__(params, divergence_limit)
+        bandwidth = float(bandwidth)
+        if not (np.isfinite(bandwidth) and bandwidth > 0.0):
+            raise ValueError(f"bandwidth must be finite and > 0, got {bandwidth!r}")
+        if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) \
+                or substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+        self.bandwidth = bandwidth
+        self.substeps = int(substeps)
+        self.z_hat = np.zeros(3)  # estimated pose
+        self.d_hat = np.zeros(3)  # estimated world-frame disturbance D f
+        self.error = np.zeros(3)  # z - z_hat at the last sample
+
+    def _reset(self, z: np.ndarray) -> None:
+        self.z_hat = z.copy()
+        self.d_hat = np.zeros(3)
+        self.error = np.zeros(3)
+
+    def _update(self, z_prev: np.ndarray, z_new: np.ndarray, w: np.ndarray,
+                dt: float) -> np.ndarray:
+        n = self.substeps
+        h = dt / n
+        w0 = self.bandwidth
+        u = self._body_velocity(w)
+        fractions = np.arange(n) / n
+        phi_mid = self._interpolated_heading(z_prev, z_new, fractions + 0.5 / n)
+        delta = z_new - z_prev
+        z_hat, d_hat = self.z_hat, self.d_hat
+        for j in range(n):
+            e = z_prev + fractions[j] * delta - z_hat  # measured (interpolated) minus estimate
+            z_hat = z_hat + h * (self._rotation(phi_mid[j]) @ u + d_hat + 2.0 * w0 * e)
+            d_hat = d_hat + h * (w0 * w0 * e)
+        self.z_hat, self.d_hat = z_hat, d_hat
+        self.error = z_new - z_hat
+        return self._rotation(z_new[2]).T @ d_hat
+
+    def _internal_state(self) -> np.ndarray:
+        return np.concatenate([self.error, self.d_hat])

@@ -1,0 +1,117 @@
+"""The paper's sliding-mode observer with the exponential reaching law (eq. 27-31).
+
+Sliding variable (eq. 27) ``s = z - z_hat`` (3,): measured pose minus estimated pose.
+Observer (eq. 28):
+
+    z_hat_dot = B_bar(phi) w + K1 (exp(K2 s) - 1) + K3 sgn(s)
+
+with ``K1, K2, K3`` diagonal (eq. 28; scalars or 3-vectors here), element-wise ``exp`` and
+``sgn``.  The error obeys (eq. 29) ``s_dot = D f - K1 (exp(K2 s) - 1) - K3 sgn(s)``; on the
+sliding surface ``s = s_dot = 0`` (eq. 30) the injected term equals ``D f``, hence (eq. 31)
+
+    f_hat = D(phi)^-1 [K1 (exp(K2 s) - 1) + K3 sgn(s)],        D = R(phi),
+
+evaluated at the end of each interval with the measured heading.  In a steady state with a
+constant world-frame disturbance ``d = D f`` the sliding variable settles at the boundary-layer
+offset ``s* = ln(1 + (d - K3 sgn d) / K1) / K2`` (not zero) while the estimate is exact.
+
+Discretisation pitfall (DESIGN.md section 4): linearised about ``s = 0`` the error decays at the
+rate ``K1 K2`` (25 /s at the paper's gains).  Explicit Euler with step ``h`` multiplies the error
+by ``1 - K1 K2 h`` per step: at ``h = T = 0.1 s`` that is ``-1.5``, a growing oscillation that ends
+in a limit cycle of about +-0.2 m (bounded only by the asymmetry of ``exp``: the negative side
+saturates at ``-K1``).  Hence the sub-steps (see ``base``): ``h = T / substeps`` must keep
+``K1 K2 h`` well below 1 (10 sub-steps: 0.25).  A ``RuntimeWarning`` is issued the first time
+an update runs with ``K1 K2 exp(K2 s) h >= 1`` (oscillatory; >= 2 unstable).  ``substeps=1`` is
+the naive single-step update, kept to document the pitfall.
+
+Guards: the exponent ``K2 s`` is clipped to ``<= exponent_limit`` (50) so ``exp`` cannot
+overflow; ``|s|`` or ``|f_hat|`` above ``divergence_limit`` (1e3) or non-finite raise
+:class:`~controller.observers.base.ObserverDiverged`.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from plant_fmu.reference import RobotParams
+
+from .base import DisturbanceObserver, as_gain
+
+__all__ = ["SlidingModeObserver"]
+
+
+class SlidingModeObserver(DisturbanceObserver):
+    """SMO of eq. (27-31), integrated with ``substeps`` Euler sub-steps per update.
+
+    params: robot geometry (``r``, ``a = L + l`` enter ``B_bar`` of eq. 26); k1, k2, k3: the
+    diagonals of ``K1, K2, K3`` (eq. 28; paper: 5, 5, 0.001); substeps: sub-steps per update.
+    """
+
+    name = "smo"
+
+    def __init__(self, params: RobotParams, k1: float | np.ndarray = 5.0,
+                 k2: float | np.ndarray = 5.0, k3: float | np.ndarray = 0.001,
+                 substeps: int = 10, exponent_limit: float = 50.0,
+                 divergence_limit: float = 1e3) -> None:
+        super().__init__(params, divergence_limit)
+        if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) \
+                or substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+        self.k1 = as_gain("k1", k1)
+        self.k2 = as_gain("k2", k2)
+        self.k3 = as_gain("k3", k3, allow_zero=True)
+        self.substeps = int(substeps)
+        self.exponent_limit = float(exponent_limit)
+        self.z_hat = np.zeros(3)  # estimated pose (eq. 28), heading continuous
+        self.s = np.zeros(3)  # sliding variable at the last sample (eq. 27)
+        self._warned = False
+
+    def injection(self, s: np.ndarray) -> np.ndarray:
+        """The reaching-law term ``K1 (exp(K2 s) - 1) + K3 sgn(s)`` of eq. (28) (world frame),
+        with ``K2 s`` clipped to ``<= exponent_limit``."""
+        exponent = np.minimum(self.k2 * s, self.exponent_limit)
+        return self.k1 * np.expm1(exponent) + self.k3 * np.sign(s)
+
+    def step_gain(self, dt: float, s: np.ndarray | None = None) -> float:
+        """Largest linearised error multiplier rate times sub-step, ``K1 K2 exp(K2 s) h``.
+
+        Explicit Euler on the error is monotone below 1, oscillatory between 1 and 2 and
+        unstable above 2.  ``s`` defaults to 0 (the small-error linearisation)."""
+        s = np.zeros(3) if s is None else np.asarray(s, dtype=float)
+        rate = self.k1 * self.k2 * np.exp(np.minimum(self.k2 * s, self.exponent_limit))
+        return float(np.max(rate) * dt / self.substeps)
+
+    def _reset(self, z: np.ndarray) -> None:
+        self.z_hat = z.copy()
+        self.s = np.zeros(3)
+
+    def _update(self, z_prev: np.ndarray, z_new: np.ndarray, w: np.ndarray,
+                dt: float) -> np.ndarray:
+        if not self._warned and self.step_gain(dt, self.s) >= 1.0:
+            self._warned = True
+            warnings.warn(
+                f"SMO sub-step h = {dt / self.substeps:g} s gives K1 K2 h = "
+                f"{self.step_gain(dt, self.s):.2f} >= 1: the discrete observer oscillates "
+                "(>= 2: unstable); use more substeps", RuntimeWarning, stacklevel=3)
+        n = self.substeps
+        h = dt / n
+        u = self._body_velocity(w)  # J_r w, body frame
+        fractions = np.arange(n) / n
+        phi_mid = self._interpolated_heading(z_prev, z_new, fractions + 0.5 / n)
+        delta = z_new - z_prev
+        z_hat = self.z_hat
+        for j in range(n):
+            z_meas = z_prev + fractions[j] * delta  # measured pose, linearly interpolated
+            s = z_meas - z_hat  # eq. (27)
+            z_hat = z_hat + h * (self._rotation(phi_mid[j]) @ u + self.injection(s))  # (28)
+            if not np.all(np.isfinite(z_hat)):
+                break
+        self.z_hat = z_hat
+        self.s = z_new - z_hat
+        # eq. (31): D^-1 = R(phi)^T with the measured heading at t
+        return self._rotation(z_new[2]).T @ self.injection(self.s)
+
+    def _internal_state(self) -> np.ndarray:
+        return self.s

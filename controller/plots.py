@@ -1,0 +1,114 @@
+"""Figures of the paper (Figs. 2-6) from one or several run logs.
+
+Every function takes ``runs``: controller name -> log DataFrame (``controller.master``'s
+``log.csv``), so one run and a comparison of several share the same code.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from mwmr.files import write_atomic
+
+AXES = (("x", "m"), ("y", "m"), ("phi", "rad"))
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
+    return path
+
+
+def trajectory(runs: dict[str, pd.DataFrame], path: Path) -> Path:
+    """Fig. 2: the path in the plane against the reference."""
+    fig = Figure(figsize=(6.5, 4.5))
+    ax = fig.subplots()
+    first = next(iter(runs.values()))
+    ax.plot(first["x_ref"], first["y_ref"], "k--", lw=1.5, label="reference")
+    for name, log in runs.items():
+        ax.plot(log["x_true"], log["y_true"], lw=1, label=name)
+    ax.set(xlabel="x [m]", ylabel="y [m]", title="Trajectory tracking", aspect="equal")
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def errors(runs: dict[str, pd.DataFrame], path: Path) -> Path:
+    """Fig. 3: tracking errors over time, per axis."""
+    fig = Figure(figsize=(7, 6.5))
+    axes = fig.subplots(3, 1, sharex=True)
+    for ax, (axis, unit) in zip(axes, AXES, strict=True):
+        for name, log in runs.items():
+            ax.plot(log["time"], log[f"{axis}_true"] - log[f"{axis}_ref"], lw=0.9, label=name)
+        ax.set_ylabel(f"e_{axis} [{unit}]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, ncol=3)
+    axes[-1].set_xlabel("time [s]")
+    return _save(fig, path)
+
+
+def iae(runs: dict[str, pd.DataFrame], path: Path) -> Path:
+    """Fig. 4: integral of the absolute tracking error over time, per axis."""
+    fig = Figure(figsize=(10, 3.4))
+    axes = fig.subplots(1, 3)
+    for ax, (axis, unit) in zip(axes, AXES, strict=True):
+        for name, log in runs.items():
+            step = float(log["time"].diff().median())
+            err = np.abs(log[f"{axis}_true"] - log[f"{axis}_ref"])
+            ax.plot(log["time"], np.cumsum(err) * step, lw=1, label=name)
+        ax.set(xlabel="time [s]", ylabel=f"IAE {axis} [{unit} s]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def disturbance(runs: dict[str, pd.DataFrame], path: Path) -> Path:
+    """Fig. 5: disturbance estimates against the true disturbance."""
+    fig = Figure(figsize=(7, 6.5))
+    axes = fig.subplots(3, 1, sharex=True)
+    first = next(iter(runs.values()))
+    for ax, comp, unit in zip(axes, ("fx", "fy", "fw"), ("m/s", "m/s", "rad/s"), strict=True):
+        ax.plot(first["time"], first[comp], "k", lw=1.5, label="true")
+        for name, log in runs.items():
+            if np.any(log[f"{comp}_hat"] != 0):
+                ax.plot(log["time"], log[f"{comp}_hat"], lw=0.9, label=name)
+        ax.set_ylabel(f"{comp} [{unit}]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, ncol=3)
+    axes[-1].set_xlabel("time [s]")
+    return _save(fig, path)
+
+
+def triggers(runs: dict[str, pd.DataFrame], path: Path) -> Path:
+    """Fig. 6: trigger instants (top) and the intervals between them (bottom)."""
+    fig = Figure(figsize=(7, 5.5))
+    (top, bottom) = fig.subplots(2, 1, sharex=True)
+    for row, (name, log) in enumerate(runs.items()):
+        instants = log["time"][log["triggered"] == 1].to_numpy()
+        top.vlines(instants, row + 0.6, row + 1.4, lw=0.5)
+        if instants.size > 1:
+            bottom.plot(instants[1:], np.diff(instants), ".", ms=3,
+                        label=f"{name} ({instants.size})")
+    top.set_yticks(range(1, len(runs) + 1), list(runs))
+    top.set_title("Trigger instants")
+    bottom.set(xlabel="time [s]", ylabel="interval [s]")
+    bottom.legend(fontsize=8, ncol=3)
+    bottom.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def all_figures(runs: dict[str, pd.DataFrame], out_dir: Path) -> list[Path]:
+    """Write Figs. 2-6 into ``out_dir``; returns the paths."""
+    out_dir = Path(out_dir)
+    paths = [
+        trajectory(runs, out_dir / "fig2_trajectory.png"),
+        errors(runs, out_dir / "fig3_errors.png"),
+        iae(runs, out_dir / "fig4_iae.png"),
+        triggers(runs, out_dir / "fig6_triggers.png"),
+    ]
+    if any(np.any(log[["fx_hat", "fy_hat", "fw_hat"]].to_numpy() != 0) for log in runs.values()):
+        paths.append(disturbance(runs, out_dir / "fig5_disturbance.png"))
+    return paths

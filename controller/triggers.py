@@ -1,0 +1,263 @@
+"""When to re-solve the MPC: periodic, classical event-triggered and hybrid (eq. 19-22).
+
+Every policy answers one question per communication step ``k`` (``k = 0, 1, 2, ...``, time
+``k T``): must the QP be solved now?  After a solve at ``t_k`` the controller keeps applying the
+stored sequence ``u*(s | t_k)``; the sequence holds ``Np`` (``horizon``) inputs, so whatever the
+event condition says a policy fires
+
+* on its first call (nothing has been solved yet), and
+* whenever ``k - t_k >= Np`` (eq. 22: the stored sequence has run out).
+
+Inputs of :meth:`TriggerPolicy.decide`:
+
+``error``
+    the tracking error ``e(k) = x(k) - r(k)`` of eq. (14)/(19), a 6-vector over the controller
+    state ``[x, y, phi, vx, vy, vphi]``;
+``prediction_error``
+    ``x(k) - x*(k | t_k)``: the measured state minus the state the last solve predicted for
+    step ``k`` (``None`` when there is no valid prediction).
+
+``components`` selects what the norm sees: ``"pose"`` the first three entries (position and
+heading, the paper's tracking objective), ``"full"`` all six.  The norm order ``p`` is one of
+1, 2 or inf (the paper leaves ``p`` open).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+__all__ = [
+    "TRIGGER_KINDS",
+    "ETMPCTrigger",
+    "HybridTrigger",
+    "PeriodicTrigger",
+    "TriggerPolicy",
+    "make_trigger",
+    "parse_norm",
+]
+
+#: The kinds :func:`make_trigger` knows.
+TRIGGER_KINDS = ("periodic", "etmpc", "hetmpc")
+
+_COMPONENTS = {"pose": 3, "full": 6}
+
+
+def parse_norm(norm: float | int | str) -> float:
+    """The norm order p as a float in {1.0, 2.0, inf}.
+
+    Accepts 1, 2, ``numpy.inf`` and the strings ``"1"``, ``"2"``, ``"inf"`` (case-insensitive;
+    ``"l1"``, ``"l2"``, ``"linf"``, ``"max"`` too), as a scenario file would write them.
+    """
+    if isinstance(norm, str):
+        key = norm.strip().lower()
+        aliases = {"1": 1.0, "l1": 1.0, "2": 2.0, "l2": 2.0, "inf": np.inf, "linf": np.inf,
+                   "infinity": np.inf, "max": np.inf}
+        if key in aliases:
+            return aliases[key]
+    elif isinstance(norm, int | float | np.integer | np.floating) and not isinstance(norm, bool):
+        value = float(norm)
+        if value in (1.0, 2.0) or value == np.inf:
+            return value
+    raise ValueError(f"norm must be 1, 2 or inf, got {norm!r}")
+
+
+def _check_threshold(name: str, value: float) -> float:
+    value = float(value)
+    if not np.isfinite(value) or value < 0.0:
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return value
+
+
+class TriggerPolicy(ABC):
+    """Decides once per communication step whether the MPC is re-solved.
+
+    Subclasses implement :meth:`_event` (the event condition between forced solves) and may
+    keep history in :meth:`_observe`.  Attributes:
+
+    ``last_solve``
+        ``t_k``, the step of the last firing (``None`` before the first);
+    ``solves``
+        number of firings since :meth:`reset` (the paper's "triggered times", TT);
+    ``last_reason``
+        why the last call fired: ``"initial"``, ``"horizon"``, ``"event"``, or ``None``.
+    """
+
+    name: str = "abstract"
+
+    def __init__(self, horizon: int, norm: float | int | str = 2,
+                 components: str = "pose") -> None:
+        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+        if components not in _COMPONENTS:
+            raise ValueError(f"components must be one of {sorted(_COMPONENTS)}, "
+                             f"got {components!r}")
+        self.horizon = int(horizon)
+        self.norm = parse_norm(norm)
+        self.components = components
+        self.last_solve: int | None = None
+        self.solves = 0
+        self.last_reason: str | None = None
+        self._last_k: int | None = None
+
+    def reset(self) -> None:
+        """Forget all history: the next call is a first call again."""
+        self.last_solve = None
+        self.solves = 0
+        self.last_reason = None
+        self._last_k = None
+
+    def measure(self, vector: np.ndarray) -> float:
+        """``||vector||_p`` over the selected components (first 3 for "pose", all 6 for
+        "full"); the input is a 6-state vector (a 3-vector is accepted for "pose")."""
+        v = np.asarray(vector, dtype=float).reshape(-1)
+        n = _COMPONENTS[self.components]
+        if v.size not in (6, n):
+            raise ValueError(f"expected a 6-state error vector, got shape {np.shape(vector)}")
+        v = v[:n]
+        if not np.all(np.isfinite(v)):
+            # A non-finite error is an emergency, not a reason to keep the old sequence.
+            return np.inf
+        return float(np.linalg.norm(v, ord=self.norm))
+
+    def decide(self, k: int, error: np.ndarray, prediction_error: np.ndarray | None) -> bool:
+        """True when the MPC must be solved at step ``k``; the policy then records ``t_k = k``.
+
+        Must be called exactly once per step with increasing ``k``; a ``k`` not larger than the
+        previous one raises ``ValueError`` (a policy cannot decide or fire twice in one step).
+        """
+        k = int(k)
+        if self._last_k is not None and k <= self._last_k:
+            raise ValueError(f"decide() called with k={k} after k={self._last_k}; "
+                             "steps must strictly increase")
+        self._last_k = k
+        if self.last_solve is None:
+            fire, reason = True, "initial"
+        elif k - self.last_solve >= self.horizon:
+            fire, reason = True, "horizon"
+        else:
+            fire = self._event(k, error, prediction_error)
+            reason = "event" if fire else None
+        self._observe(k, error)
+        if fire:
+            self.last_solve = k
+            self.solves += 1
+        self.last_reason = reason
+        return fire
+
+    @abstractmethod
+    def _event(self, k: int, error: np.ndarray, prediction_error: np.ndarray | None) -> bool:
+        """The event condition at ``t_k < k < t_k + Np``."""
+
+    def _observe(self, k: int, error: np.ndarray) -> None:  # noqa: B027 - optional hook
+        """Hook called on every step after the decision (history for the next step)."""
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(horizon={self.horizon}, norm={self.norm}, "
+                f"components={self.components!r})")
+
+
+class PeriodicTrigger(TriggerPolicy):
+    """Plain MPC: solve at every step."""
+
+    name = "periodic"
+
+    def __init__(self, horizon: int, norm: float | int | str = 2,
+                 components: str = "pose") -> None:
+        super().__init__(horizon, norm, components)
+
+    def _event(self, k: int, error: np.ndarray, prediction_error: np.ndarray | None) -> bool:
+        return True
+
+
+class ETMPCTrigger(TriggerPolicy):
+    """Classical event-triggered MPC (the paper's ref. 20).
+
+    Fires when ``||x(k) - x*(k | t_k)||_p > epsilon``: the measured state has left the
+    trajectory the last solve predicted.  A missing prediction (``prediction_error is None``
+    after a solve, e.g. because that solve failed) fires too: there is nothing valid to follow.
+    """
+
+    name = "etmpc"
+
+    def __init__(self, horizon: int, epsilon: float, norm: float | int | str = 2,
+                 components: str = "pose") -> None:
+        super().__init__(horizon, norm, components)
+        self.epsilon = _check_threshold("epsilon", epsilon)
+
+    def _event(self, k: int, error: np.ndarray, prediction_error: np.ndarray | None) -> bool:
+        if prediction_error is None:
+            return True
+        return self.measure(prediction_error) > self.epsilon
+
+
+class HybridTrigger(TriggerPolicy):
+    """The hybrid trigger of HETMPC (eq. 19-22).
+
+    With ``e(k) = x(k) - r(k)`` (eq. 19) the two events are
+
+    * C (eq. 20a): ``||e(k)||_p > epsilon`` (the robot is off the reference), and
+    * F (eq. 20b): ``||e(k) - e(k-1)||_p > sigma`` (the error is moving, not settled),
+
+    and the policy fires at the first step where both hold (eq. 21), in any case at
+    ``t_k + Np`` (eq. 22).  The policy keeps ``e(k-1)`` itself (the error passed at the previous
+    call; if a step was skipped, the last error it saw).
+
+    Interpretation (documented decision): eq. (20b) writes F for ``mu > t_k + T``, so read
+    literally the earliest F-triggered re-solve would be at ``t_k + 2T``.  The paper's Table 1
+    (958 HETMPC solves in 1600 steps with ``Np = 5``) needs one-step intervals, so by default
+    F is evaluated from ``k = t_k + 1`` on, using ``e(t_k)`` as ``e(k-1)`` there.
+    ``f_from_second_step=True`` gives the literal reading (F only from ``t_k + 2`` on).
+    """
+
+    name = "hetmpc"
+
+    def __init__(self, horizon: int, epsilon: float, sigma: float,
+                 norm: float | int | str = 2, components: str = "pose",
+                 f_from_second_step: bool = False) -> None:
+        super().__init__(horizon, norm, components)
+        self.epsilon = _check_threshold("epsilon", epsilon)
+        self.sigma = _check_threshold("sigma", sigma)
+        self.f_from_second_step = bool(f_from_second_step)
+        self._previous_error: np.ndarray | None = None
+
+    def reset(self) -> None:
+        super().reset()
+        self._previous_error = None
+
+    def _event(self, k: int, error: np.ndarray, prediction_error: np.ndarray | None) -> bool:
+        assert self.last_solve is not None
+        if self.measure(error) <= self.epsilon:  # C
+            return False
+        if self.f_from_second_step and k - self.last_solve < 2:
+            return False
+        if self._previous_error is None:
+            return False
+        change = np.asarray(error, dtype=float).reshape(-1) - self._previous_error
+        return self.measure(change) > self.sigma  # F
+
+    def _observe(self, k: int, error: np.ndarray) -> None:
+        self._previous_error = np.array(error, dtype=float).reshape(-1)
+
+    def __repr__(self) -> str:
+        return (f"HybridTrigger(horizon={self.horizon}, epsilon={self.epsilon}, "
+                f"sigma={self.sigma}, norm={self.norm}, components={self.components!r}, "
+                f"f_from_second_step={self.f_from_second_step})")
+
+
+def make_trigger(kind: str, horizon: int, epsilon: float, sigma: float, etmpc_epsilon: float,
+                 norm: float | int | str = 2, components: str = "pose") -> TriggerPolicy:
+    """The policy for ``kind`` in :data:`TRIGGER_KINDS`.
+
+    ``epsilon`` and ``sigma`` are the hybrid trigger's thresholds (eq. 20a/20b); ``etmpc_epsilon``
+    the classical trigger's threshold on the prediction error.  Unused thresholds are ignored.
+    """
+    key = str(kind).strip().lower()
+    if key == "periodic":
+        return PeriodicTrigger(horizon, norm, components)
+    if key == "etmpc":
+        return ETMPCTrigger(horizon, etmpc_epsilon, norm, components)
+    if key == "hetmpc":
+        return HybridTrigger(horizon, epsilon, sigma, norm, components)
+    raise ValueError(f"unknown trigger kind {kind!r}; expected one of {', '.join(TRIGGER_KINDS)}")

@@ -1,0 +1,146 @@
+"""Reading and checking an identification log (DESIGN.md section 6).
+
+The input is a CSV with at least ``time tau1..tau4 theta1..theta4 x y phi``; the
+co-simulation master's ``log.csv`` is one (its other columns are ignored). Row k holds the
+outputs measured at ``t_k`` and the torques applied on ``[t_k, t_k+1)`` (zero-order hold).
+Logs written elsewhere can be used through a column mapping ``{their name: our name}``.
+
+Every problem is an :class:`IdentificationError` whose message names the file and what is
+wrong, so the command line can print it on one line and exit with status 2 (DESIGN.md 5a).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+TORQUE_COLUMNS = ("tau1", "tau2", "tau3", "tau4")
+ANGLE_COLUMNS = ("theta1", "theta2", "theta3", "theta4")
+POSE_COLUMNS = ("x", "y", "phi")
+REQUIRED_COLUMNS = ("time", *TORQUE_COLUMNS, *ANGLE_COLUMNS, *POSE_COLUMNS)
+
+MIN_SAMPLES = 200
+"""Fewest rows accepted: the derivative windows (~0.15 s), the 8 parameters and a held-out
+validation part all need data; 200 rows are 2 s at 100 Hz."""
+
+TIME_JITTER = 1e-3
+"""Largest accepted deviation of a time step from the median step, relative to it."""
+
+
+class IdentificationError(ValueError):
+    """A log that cannot be used for identification; the message says which file and why."""
+
+
+@dataclass(frozen=True)
+class IdentData:
+    """A checked identification log on a uniform time grid.
+
+    time: (N,) [s]; tau: (N, 4) torques [N m] held on ``[t_k, t_k+1)``; theta: (N, 4)
+    cumulative encoder angles [rad]; pose: (N, 3) measured ``x, y`` [m] and ``phi`` [rad]
+    (unwrapped); dt: the sampling step [s]; source: where the data came from (for messages).
+    """
+
+    time: np.ndarray
+    tau: np.ndarray
+    theta: np.ndarray
+    pose: np.ndarray
+    dt: float
+    source: str
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        return len(self.time)
+
+    def slice(self, start: int, stop: int | None = None, label: str | None = None) -> IdentData:
+        """The samples ``start:stop`` as a new IdentData (e.g. the fit part or a held-out tail)."""
+        sl = slice(start, stop)
+        return IdentData(self.time[sl], self.tau[sl], self.theta[sl], self.pose[sl], self.dt,
+                         label or self.source)
+
+    def error(self, message: str) -> IdentificationError:
+        """An IdentificationError prefixed with this log's source."""
+        return IdentificationError(f"{self.source}: {message}")
+
+
+def load_log(path: str | Path, columns: Mapping[str, str] | None = None, *,
+             min_samples: int = MIN_SAMPLES) -> IdentData:
+    """Read and check the CSV log at ``path``.
+
+    columns: optional mapping ``{name in the file: our name}`` (our names: REQUIRED_COLUMNS).
+    Raises IdentificationError (naming the file) when the file cannot be read, columns are
+    missing, a value is NaN/inf or not a number, there are fewer than ``min_samples`` rows,
+    or the time is not strictly increasing on a uniform grid.
+    """
+    path = Path(path)
+    try:
+        frame = pd.read_csv(path)
+    except FileNotFoundError:
+        raise IdentificationError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError, pd.errors.ParserError,
+            pd.errors.EmptyDataError) as exc:
+        raise IdentificationError(f"{path}: cannot read as CSV: {exc}") from None
+    return from_frame(frame, source=str(path), columns=columns, min_samples=min_samples)
+
+
+def from_frame(frame: pd.DataFrame, source: str = "<DataFrame>",
+               columns: Mapping[str, str] | None = None, *,
+               min_samples: int = MIN_SAMPLES) -> IdentData:
+    """Check a log already in a DataFrame (same rules as :func:`load_log`)."""
+    if columns:
+        unknown = sorted(set(columns.values()) - set(REQUIRED_COLUMNS))
+        if unknown:
+            raise IdentificationError(
+                f"{source}: column mapping targets unknown name(s) {', '.join(unknown)}; "
+                f"allowed: {' '.join(REQUIRED_COLUMNS)}")
+        frame = frame.rename(columns=dict(columns))
+    missing = [c for c in REQUIRED_COLUMNS if c not in frame.columns]
+    if missing:
+        hint = " (after the column mapping)" if columns else ""
+        raise IdentificationError(
+            f"{source}: missing column(s){hint}: {', '.join(missing)}; the log needs "
+            f"{' '.join(REQUIRED_COLUMNS)}")
+    values = {}
+    for name in REQUIRED_COLUMNS:
+        col = frame[name]
+        if isinstance(col, pd.DataFrame):
+            raise IdentificationError(f"{source}: column {name!r} appears more than once")
+        numeric = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
+        bad = ~np.isfinite(numeric)
+        if bad.any():
+            rows = np.flatnonzero(bad)
+            raw = col.iloc[rows[0]]
+            what = "not a number" if isinstance(raw, str) else f"{raw!r}"
+            more = f" (and {len(rows) - 1} more row(s))" if len(rows) > 1 else ""
+            raise IdentificationError(
+                f"{source}: column {name!r} has a non-finite value ({what}) at data row "
+                f"{rows[0]}{more}")
+        values[name] = numeric
+    n = len(values["time"])
+    if n < min_samples:
+        raise IdentificationError(
+            f"{source}: too few samples: {n} row(s), identification needs at least "
+            f"{min_samples}")
+    time = values["time"]
+    step = np.diff(time)
+    if np.any(step <= 0.0):
+        k = int(np.flatnonzero(step <= 0.0)[0])
+        raise IdentificationError(
+            f"{source}: time is not strictly increasing: row {k + 1} has t = {time[k + 1]:.9g}"
+            f" after t = {time[k]:.9g} at row {k}")
+    dt = float(np.median(step))
+    dev = np.abs(step - dt)
+    if dev.max() > TIME_JITTER * dt:
+        k = int(np.argmax(dev))
+        raise IdentificationError(
+            f"{source}: non-uniform time step: median {dt:.6g} s but {step[k]:.6g} s between "
+            f"rows {k} and {k + 1}; resample the log to a fixed step")
+    tau = np.column_stack([values[c] for c in TORQUE_COLUMNS])
+    theta = np.column_stack([values[c] for c in ANGLE_COLUMNS])
+    pose = np.column_stack([values[c] for c in POSE_COLUMNS])
+    pose[:, 2] = np.unwrap(pose[:, 2])  # a heading wrapped to (-pi, pi] made continuous
+    return IdentData(time=time, tau=tau, theta=theta, pose=pose, dt=dt, source=source)

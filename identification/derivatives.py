@@ -1,0 +1,134 @@
+"""Smoothed derivatives of the logged encoder angles and pose (DESIGN.md section 6).
+
+Savitzky-Golay filters (``scipy.signal.savgol_filter``) fit a cubic to a sliding window and
+differentiate the fit, so derivatives are estimated without the noise gain of finite
+differences. The window is chosen from the sample rate: about ``SG_SPAN = 0.15 s`` of
+samples, odd, at least ``SG_POLYORDER + 2`` (15 samples at 100 Hz, 5 at 10 Hz). That is long
+enough to average 4096-count encoder quantization down to ~0.01 rad/s in the speed and
+~0.2 rad/s^2 in the acceleration, and short compared with the ~1 s time constants of the
+robot, so the cubic follows the motion. The first and last half window are estimated from an
+interpolating polynomial (``mode="interp"``) and are less accurate; the regression drops them.
+
+Velocities come from the encoders, not from the pose: ``u = J_r w`` (eq. 2) is the body-frame
+wheel-driven velocity and ``v = R(phi) u`` the world-frame one. The pose includes the
+disturbance drift of eq. (23-24); the wheel angles measure the wheel-driven motion directly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import savgol_coeffs, savgol_filter
+
+from plant_fmu.reference import RobotParams, body_jacobian
+
+SG_SPAN = 0.15
+"""Target window length of the Savitzky-Golay filters [s]."""
+SG_POLYORDER = 3
+"""Polynomial order of the Savitzky-Golay filters."""
+
+
+def sg_window(dt: float, span: float = SG_SPAN, polyorder: int = SG_POLYORDER) -> int:
+    """Odd window length (samples) of about ``span`` seconds, at least ``polyorder + 2``."""
+    n = int(round(span / dt))
+    n = max(n, polyorder + 2)
+    return n if n % 2 == 1 else n + 1
+
+
+def sg(y: np.ndarray, dt: float, window: int, deriv: int = 0,
+       polyorder: int = SG_POLYORDER) -> np.ndarray:
+    """Savitzky-Golay smoothing (deriv=0) or derivative of order ``deriv`` along axis 0."""
+    return savgol_filter(np.asarray(y, dtype=float), window, polyorder, deriv=deriv, delta=dt,
+                         axis=0, mode="interp")
+
+
+def acceleration_kernel(window: int, dt: float, polyorder: int = SG_POLYORDER) -> np.ndarray:
+    """Knot values ``g(j dt)``, j = -M..M, of the kernel equivalent to the SG 2nd derivative.
+
+    With ``c_j`` the SG second-derivative weights (they annihilate constants and ramps),
+    Taylor's formula with integral remainder gives, exactly for any piecewise smooth signal,
+
+        sum_j c_j theta(t + j dt) = integral g(s) thetadd(t + s) ds,
+        g(s) = sum_{j dt >= s > 0} c_j (j dt - s)   (s > 0, mirrored for s < 0):
+
+    a piecewise linear, positive bump of unit area over the window. The SG "acceleration" is
+    the true acceleration smoothed by g; filtering every other term of an equation of motion
+    with the same g keeps the equation exact (used by identification.regression).
+    """
+    c = savgol_coeffs(window, polyorder, deriv=2, delta=dt, use="dot")
+    half = window // 2
+    j = np.arange(-half, half + 1)
+    g = np.zeros(window)
+    for i, m in enumerate(j):
+        if m >= 0:
+            sel = j > m
+            g[i] = dt * np.sum(c[sel] * (j[sel] - m))
+        else:
+            sel = j < m
+            g[i] = dt * np.sum(c[sel] * (m - j[sel]))
+    return g
+
+
+def noise_std(y: np.ndarray, window: int, polyorder: int = SG_POLYORDER) -> np.ndarray:
+    """Per-column standard deviation of white measurement noise on ``y`` (N, k).
+
+    The residual of a least-squares smoother ``y - H y`` has variance ``sigma^2 (1 - h0)``
+    at the window centre (``h0`` the centre weight of H), so ``sigma^2`` is the mean squared
+    residual over the interior samples divided by ``1 - h0``. On noise-free data the result
+    is the (small) error of the local cubic, which is what weighting needs there too.
+    """
+    y = np.asarray(y, dtype=float)
+    y2 = y.reshape(len(y), -1)
+    h0 = float(savgol_coeffs(window, polyorder)[window // 2])
+    half = window // 2
+    res = (y2 - savgol_filter(y2, window, polyorder, axis=0, mode="interp"))[half:-half]
+    return np.sqrt(np.mean(res**2, axis=0) / (1.0 - h0))
+
+
+@dataclass(frozen=True)
+class WheelKinematics:
+    """Wheel speeds and accelerations from the encoders, and the body-frame velocity.
+
+    w, wdot: (N, 4) wheel speeds [rad/s] and accelerations [rad/s^2]; u, udot: (N, 3)
+    body-frame wheel-driven velocity ``[ux, uy, vphi]`` = ``J_r w`` (eq. 2) and its time
+    derivative ``J_r wdot``; window: SG window (samples); edge: samples at each end whose
+    estimates come from the end polynomial (``window // 2``).
+    """
+
+    w: np.ndarray
+    wdot: np.ndarray
+    u: np.ndarray
+    udot: np.ndarray
+    window: int
+    edge: int
+
+
+def wheel_kinematics(theta: np.ndarray, dt: float, geometry: RobotParams,
+                     window: int | None = None) -> WheelKinematics:
+    """SG first and second derivatives of the encoder angles ``theta`` (N, 4)."""
+    window = window or sg_window(dt)
+    if len(theta) <= window:
+        raise ValueError(f"{len(theta)} samples are fewer than the derivative window {window}")
+    w = sg(theta, dt, window, 1)
+    wdot = sg(theta, dt, window, 2)
+    jr = body_jacobian(geometry.r, geometry.a)
+    return WheelKinematics(w=w, wdot=wdot, u=w @ jr.T, udot=wdot @ jr.T, window=window,
+                           edge=window // 2)
+
+
+def pose_rates(pose: np.ndarray, dt: float, window: int | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """SG-smoothed pose (N, 3) and its time derivative ``[xdot, ydot, phidot]`` (N, 3).
+
+    ``phidot`` equals ``vphi`` from the encoders plus the yaw disturbance ``fw``; comparing
+    the two tells whether a log was taken with a disturbance acting.
+    """
+    window = window or sg_window(dt)
+    return sg(pose, dt, window, 0), sg(pose, dt, window, 1)
+
+
+def world_velocity(u: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """World-frame velocity ``v = R(phi) u`` (N, 3) from body velocities u (N, 3)."""
+    c, s = np.cos(phi), np.sin(phi)
+    return np.column_stack([c * u[:, 0] - s * u[:, 1], s * u[:, 0] + c * u[:, 1], u[:, 2]])

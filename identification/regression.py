@@ -1,0 +1,314 @@
+"""Linear least squares on the projected wheel equations (DESIGN.md section 6).
+
+Per sample, the wheel equations projected onto the body (DESIGN.md section 2) read
+
+    (1/r) F^T tau = Mq vdot + (Jw/r^2) F^T Fdot v + (1/r) F^T (D w + Fc(w)),
+
+three rows linear in ``theta = [m, Jz, Jw, D_theta, fc1..fc4]`` (``Fc_i = fc_i tanh(w_i /
+w_eps)``). The four wheel equations are not regressed one by one: the torque component along
+``[1, 1, -1, -1]`` is taken by the rollers and moves nothing.
+
+Rows are written in the body frame, i.e. multiplied by ``R(phi)^T`` (``F = F0 R^T``,
+``Mq`` commutes with ``R``). That leaves the least-squares problem unchanged (R is orthogonal
+and both translation rows get the same weight) and removes the measured heading from the
+regressor; everything comes from the encoders through ``u = J_r w`` (body velocity):
+
+* ``m``:  ``[udot_x - vphi u_y, udot_y + vphi u_x, 0]`` (the world-frame acceleration),
+* ``Jz``: ``[0, 0, vphidot]``,
+* ``Jw``: ``(4/r^2) [udot_x, udot_y, a^2 vphidot]`` (the wheels' own acceleration),
+* ``D_theta``: ``(1/r) F0^T w``; ``fc_i``: ``(1/r) F0^T e_i tanh(w_i / w_eps)``.
+
+``m`` and ``Jw`` differ only by the centripetal term ``vphi x u``, ``Jz`` and ``Jw`` only by
+the translation rows: Jw needs rotation combined with translation. The rotation rows are
+divided by ``a`` (N m -> N) and each row type is weighted by the inverse of its residual
+standard deviation (two passes). Columns are scaled to unit norm, the bounded problem
+``theta >= 0`` is solved with ``scipy.optimize.lsq_linear``.
+
+Covariance: the residuals are correlated over the Savitzky-Golay window, so the plain
+``sigma^2 (A^T A)^-1`` is too optimistic; a Newey-West (Bartlett, lag = one window) sandwich
+is used instead (it equals ``sigma^2 (A^T A)^-1`` for white, homoscedastic residuals).
+
+Identifiability: a column that explains less than ``EXCITATION_MIN`` of the generalized force
+(at the DESIGN.md default value of its parameter) is "not excited"; a column whose variance
+inflation factor (uncentred, of the unit-norm columns) exceeds ``VIF_MAX`` is nearly a
+combination of the others. Such a parameter is held at its default for the fit (moved to
+the left-hand side, like a ``fixed`` one) and flagged, together with the parameters it is
+confounded with; a parameter whose 95 % interval is wider than its value is flagged too.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy.optimize import lsq_linear
+
+from identification.data import IdentificationError
+from identification.derivatives import acceleration_kernel, sg_window, wheel_kinematics
+from plant_fmu.reference import RobotParams, body_jacobian, wheel_matrix
+
+PARAM_NAMES = ("m", "Jz", "Jw", "D_theta", "fc1", "fc2", "fc3", "fc4")
+UNITS = {"m": "kg", "Jz": "kg m^2", "Jw": "kg m^2", "D_theta": "N m s/rad", "fc1": "N m",
+         "fc2": "N m", "fc3": "N m", "fc4": "N m"}
+VIF_MAX = 1e6
+"""Largest accepted variance inflation factor: above it the part of a column independent of
+the others is below 0.1 % of its norm, at the level of sampling and integration errors."""
+EXCITATION_MIN = 1e-6
+"""A column whose term (at the default parameter value) is below this fraction of the
+generalized force is not excited."""
+Z95 = 1.959963984540054
+
+
+def default_values(base: RobotParams) -> np.ndarray:
+    """The parameters of ``base`` in PARAM_NAMES order."""
+    return np.array([base.m, base.Jz, base.Jw, base.D_theta, *base.fc], dtype=float)
+
+
+def params_with(base: RobotParams, values: Mapping[str, float]) -> RobotParams:
+    """``base`` with the PARAM_NAMES entries of ``values`` replaced."""
+    from dataclasses import replace
+
+    fc = tuple(float(values.get(f"fc{i + 1}", base.fc[i])) for i in range(4))
+    kw = {k: float(values[k]) for k in ("m", "Jz", "Jw", "D_theta") if k in values}
+    return replace(base, fc=fc, **kw)
+
+
+@dataclass(frozen=True)
+class Regressor:
+    """Stacked rows ``A theta = b``: three per sample (body x, body y, yaw / a).
+
+    A: (3n, 8) in PARAM_NAMES order; b: (3n,); samples: (n,) indices into the log.
+    """
+
+    A: np.ndarray
+    b: np.ndarray
+    samples: np.ndarray
+
+
+def _windows(x: np.ndarray, length: int, count: int, step: int = 1) -> np.ndarray:
+    """(count, ..., length) sliding windows of x along axis 0 (a view)."""
+    return sliding_window_view(x, length, axis=0)[: count * step: step]
+
+
+def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
+                    window: int | None = None, fine: int = 8) -> Regressor:
+    """The body-frame rows of DESIGN.md section 6 at every sample a full window from the ends.
+
+    Consistent filtering: the SG second derivative of the encoder angles is exactly the
+    acceleration smoothed by the kernel g of
+    :func:`identification.derivatives.acceleration_kernel`. Every other term is filtered
+    with the same g, so the rows stay exact where the motion is not polynomial over a window
+    (Coulomb friction flips the acceleration at each wheel reversal; torques change every
+    step), which a point-wise evaluation would turn into a bias of several per cent:
+
+    * torques: the zero-order hold is integrated exactly against g (g is linear per step);
+    * viscous term: ``int g w = -int g' theta``, from the encoder angles (trapezoid);
+    * centripetal term ``vphi x u``: trapezoid-exact for linear interpolation of SG speeds;
+    * Coulomb terms ``tanh(w_i / w_eps)``: on a grid ``fine`` times finer than the log, with
+      the SG speeds interpolated linearly, so reversals between samples are resolved.
+    """
+    theta = np.asarray(theta, dtype=float)
+    tau = np.asarray(tau, dtype=float)
+    window = window or sg_window(dt)
+    kin = wheel_kinematics(theta, dt, geometry, window)
+    n, half = len(theta), window // 2
+    count = n - 2 * half
+    samples = np.arange(half, n - half)
+    r, a = geometry.r, geometry.a
+    f0 = wheel_matrix(0.0, a)                      # F(phi) = F0 R(phi)^T
+    jr = body_jacobian(r, a)
+    g = acceleration_kernel(window, dt)
+    gp = np.concatenate([[0.0], g, [0.0]])
+    w_smooth = dt / 6.0 * (gp[:-2] + 4.0 * gp[1:-1] + gp[2:])     # for sampled smooth terms
+    w_zoh = dt / 2.0 * (g[:-1] + g[1:])                              # for the held torques
+    w_theta = 0.5 * (gp[:-2] - gp[2:])                               # int g w from theta
+
+    acc = kin.udot[samples]                                          # = int g udot
+    u = kin.u
+    centripetal = np.column_stack([-u[:, 2] * u[:, 1], u[:, 2] * u[:, 0]])
+    cen = _windows(centripetal, window, count) @ w_smooth            # (count, 2)
+    visc = _windows(theta, window, count) @ w_theta                  # (count, 4): int g w
+    tq = _windows(tau, window - 1, count) @ w_zoh                    # (count, 4): int g tau
+    frac = np.arange(fine) / fine
+    wf = (kin.w[:-1, None, :] + (kin.w[1:] - kin.w[:-1])[:, None, :] * frac[None, :, None])
+    wf = np.concatenate([wf.reshape(-1, 4), kin.w[-1:]])
+    sgn_f = np.tanh(wf / geometry.w_eps)
+    offsets = np.arange(-half * fine, half * fine + 1) / fine
+    g_f = np.interp(offsets, np.arange(-half, half + 1), g) * (dt / fine)
+    coul = _windows(sgn_f, 2 * half * fine + 1, count, fine) @ g_f  # (count, 4)
+
+    A = np.zeros((count, 3, 8))
+    A[:, 0, 0] = acc[:, 0] + cen[:, 0]
+    A[:, 1, 0] = acc[:, 1] + cen[:, 1]
+    A[:, 2, 1] = acc[:, 2]
+    A[:, 0, 2] = 4.0 / r**2 * acc[:, 0]
+    A[:, 1, 2] = 4.0 / r**2 * acc[:, 1]
+    A[:, 2, 2] = 4.0 * a**2 / r**2 * acc[:, 2]
+    A[:, :, 3] = visc @ f0 / r
+    A[:, :, 4:8] = f0.T[None, :, :] * coul[:, None, :] / r
+    b = tq @ f0 / r
+    A[:, 2, :] /= a                                # yaw rows in N like the others
+    b[:, 2] /= a
+    del jr
+    return Regressor(A=A.reshape(3 * count, 8), b=b.reshape(3 * count), samples=samples)
+
+
+@dataclass
+class LinearEstimate:
+    """Result of :func:`fit_linear` (all arrays in PARAM_NAMES order).
+
+    values: estimates (held and fixed parameters at their held value); cov: (8, 8)
+    covariance (zero rows/columns for held and fixed ones); ci95: (8, 2); estimated: which
+    were fitted; identifiable and reasons: the verdict per parameter; vif: variance inflation
+    factors of the fitted columns (nan for the others); condition_number of the scaled
+    regressor; sigma: residual standard deviation of the translation and (yaw / a) rows [N].
+    """
+
+    values: np.ndarray
+    cov: np.ndarray
+    ci95: np.ndarray
+    estimated: np.ndarray
+    identifiable: np.ndarray
+    reasons: dict[str, str]
+    vif: np.ndarray
+    condition_number: float
+    sigma: tuple[float, float]
+    rows: int
+    held: dict[str, float] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, float]:
+        """Estimates by name."""
+        return {n: float(v) for n, v in zip(PARAM_NAMES, self.values, strict=True)}
+
+
+def collinearity(As: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Condition number, VIFs and the weakest right singular vector of unit-norm columns."""
+    _, s, vt = np.linalg.svd(As, full_matrices=False)
+    with np.errstate(divide="ignore"):
+        inv_s2 = np.where(s > 0, 1.0 / s**2, np.inf)
+    vif = (vt.T**2) @ inv_s2
+    cond = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+    return cond, vif, vt[-1]
+
+
+def hac_covariance(As: np.ndarray, e: np.ndarray, rows_per_sample: int, lag: int
+                   ) -> np.ndarray:
+    """Newey-West covariance of LS coefficients for rows grouped by sample (Bartlett lag)."""
+    n = len(e) // rows_per_sample
+    p = As.shape[1]
+    g = (As * e[:, None]).reshape(n, rows_per_sample, p).sum(axis=1)
+    meat = g.T @ g
+    for lag_k in range(1, min(lag, n - 1) + 1):
+        gamma = g[lag_k:].T @ g[:-lag_k]
+        meat += (1.0 - lag_k / (lag + 1.0)) * (gamma + gamma.T)
+    bread = np.linalg.pinv(As.T @ As)
+    return bread @ meat @ bread * n / max(n - p, 1)
+
+
+def _solve(As: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return lsq_linear(As, b, bounds=(0.0, np.inf), method="bvls", tol=1e-12).x
+
+
+def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
+               base: RobotParams | None = None, source: str = "log",
+               lag: int = 15) -> LinearEstimate:
+    """Bounded, weighted, scaled least squares on ``reg`` (see the module docstring).
+
+    fixed: parameters held at known values (moved to the left-hand side); base: default
+    values for parameters that cannot be estimated (DESIGN.md section 2 table by default);
+    lag: Newey-West lag in samples (the SG window). Raises IdentificationError when the log
+    does not excite the robot at all or no parameter can be estimated.
+    """
+    base = base or RobotParams()
+    fixed = dict(fixed or {})
+    defaults = default_values(base)
+    A, b = reg.A, reg.b
+    n_rows = len(b)
+    bnorm = float(np.linalg.norm(b))
+    if not np.isfinite(bnorm) or bnorm == 0.0:
+        raise IdentificationError(
+            f"{source}: no excitation: the torques produce no generalized force "
+            "((1/r) F^T tau = 0; only the [1, 1, -1, -1] component, which moves nothing)")
+    values = defaults.copy()
+    estimated = np.ones(8, dtype=bool)
+    reasons: dict[str, str] = {}
+    held: dict[str, float] = {}
+    for name, val in fixed.items():
+        j = PARAM_NAMES.index(name)
+        values[j] = val
+        estimated[j] = False
+        reasons[name] = "fixed at a known value"
+    confounded: dict[int, str] = {}
+    colnorm = np.linalg.norm(A, axis=0)
+    for j in np.flatnonzero(estimated):
+        if colnorm[j] * max(defaults[j], 1e-12) < EXCITATION_MIN * bnorm:
+            estimated[j] = False
+            held[PARAM_NAMES[j]] = defaults[j]
+            reasons[PARAM_NAMES[j]] = (f"not excited by this log (its column is zero); held "
+                                       f"at the default {defaults[j]:g} for the fit")
+    if not estimated.any():
+        raise IdentificationError(f"{source}: no excitation: no parameter appears in the data")
+    row_kind = np.tile([0, 0, 1], n_rows // 3)
+    weights = np.ones(n_rows)
+    cond, vif = 1.0, np.full(8, np.nan)
+    sol = np.zeros(8)
+    for _pass in range(2):
+        # drop nearly dependent columns one at a time until every VIF is acceptable
+        while True:
+            idx = np.flatnonzero(estimated)
+            Aw = A[:, idx] * weights[:, None]
+            scale = np.linalg.norm(Aw, axis=0)
+            cond, v, weak = collinearity(Aw / scale)
+            if v.max() <= VIF_MAX or len(idx) == 1:
+                break
+            worst = idx[int(np.argmax(v))]
+            partners = [PARAM_NAMES[idx[i]] for i in np.flatnonzero(np.abs(weak) >= 0.1
+                        * np.abs(weak).max()) if idx[i] != worst]
+            estimated[worst] = False
+            held[PARAM_NAMES[worst]] = defaults[worst]
+            with_ = ", ".join(partners) if partners else "the other columns"
+            reasons[PARAM_NAMES[worst]] = (
+                f"column nearly dependent on {with_} (VIF {v.max():.3g}); held at the "
+                f"default {defaults[worst]:g} for the fit")
+            for p in partners:
+                confounded.setdefault(PARAM_NAMES.index(p), PARAM_NAMES[worst])
+        idx = np.flatnonzero(estimated)
+        rhs = b - A[:, ~estimated] @ values[~estimated]
+        Aw = A[:, idx] * weights[:, None]
+        scale = np.linalg.norm(Aw, axis=0)
+        As = Aw / scale
+        z = _solve(As, rhs * weights)
+        sol = np.zeros(8)
+        sol[idx] = z / scale
+        e = rhs - A[:, idx] @ sol[idx]
+        sig_t = float(np.sqrt(np.mean(e[row_kind == 0] ** 2)))
+        sig_r = float(np.sqrt(np.mean(e[row_kind == 1] ** 2)))
+        floor = 1e-12 * bnorm / np.sqrt(n_rows)
+        weights = np.where(row_kind == 0, 1.0 / max(sig_t, floor), 1.0 / max(sig_r, floor))
+    vif = np.full(8, np.nan)
+    vif[idx] = v
+    values[idx] = sol[idx]
+    ew = (rhs - A[:, idx] @ sol[idx]) * weights
+    cov_z = hac_covariance(As, ew, 3, lag)
+    cov = np.zeros((8, 8))
+    cov[np.ix_(idx, idx)] = cov_z / np.outer(scale, scale)
+    half = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    ci95 = np.column_stack([values - half, values + half])
+    identifiable = estimated.copy()
+    for j in idx:
+        name = PARAM_NAMES[j]
+        if j in confounded:
+            identifiable[j] = False
+            reasons[name] = (f"identified only in combination with {confounded[j]} (held at "
+                             f"its default); the value assumes that default")
+        elif half[j] > abs(values[j]):
+            identifiable[j] = False
+            reasons[name] = (f"95 % interval +-{half[j]:.3g} is wider than the value "
+                             f"{values[j]:.3g}")
+    for name in fixed:
+        identifiable[PARAM_NAMES.index(name)] = True
+    return LinearEstimate(values=values, cov=cov, ci95=ci95, estimated=estimated,
+                          identifiable=identifiable, reasons=reasons, vif=vif,
+                          condition_number=cond, sigma=(sig_t, sig_r), rows=n_rows, held=held)

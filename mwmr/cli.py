@@ -1,0 +1,232 @@
+"""The ``mwmr`` command line (DESIGN.md section 5a).
+
+Exit status: 0 success, 2 bad input (one-line reason on stderr), 1 failure during a run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from controller.names import CONTROLLERS, OPEN_LOOP
+
+
+class BadInput(Exception):
+    """Bad user input; exits with status 2."""
+
+
+def _scenario(args: argparse.Namespace):
+    from scenarios.loader import load_scenario, scenario_path
+
+    return load_scenario(scenario_path(args.scenario), args.set or [])
+
+
+def _params(args: argparse.Namespace, scenario):
+    """The controller's model: the plant's parameters, overridden by ``--params FILE``."""
+    from mwmr.params import load_params
+    from plant_fmu.reference import RobotParams
+
+    true = RobotParams.from_fmu_names(scenario.plant.fmu_start_values())
+    return load_params(Path(args.params), true) if args.params else true
+
+
+def cmd_build_fmu(args: argparse.Namespace) -> int:
+    from plant_fmu.build import build_fmu
+
+    print(build_fmu(Path(args.out) if args.out else None, force=args.force))
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from plant_fmu.info import format_table, variables_table
+
+    from plant_fmu.build import fmu_path
+
+    fmu = fmu_path()
+    print(f"{fmu}\n")
+    print(format_table(variables_table(fmu)))
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from controller.master import run_scenario
+    from controller.plots import all_figures
+
+    scenario = _scenario(args)
+    out = Path(args.out)
+    result = run_scenario(scenario, args.controller, out, params=_params(args, scenario),
+                          progress=not args.quiet)
+    m = result.metrics
+    figures = [] if args.controller == OPEN_LOOP else all_figures({args.controller: result.log},
+                                                                  out)
+    print(f"{args.controller} on {scenario.source}: {m['steps']} steps, "
+          f"{m['triggers']} MPC solves, QP failures {m['qp_failures']}")
+    print("IAE  x {x:.3f}  y {y:.3f}  phi {phi:.3f}".format(**m["iae"]))
+    print("ISE  x {x:.4f}  y {y:.4f}  phi {phi:.4f}".format(**m["ise"]))
+    if m["mpc_solve_ms"]["median"] is not None:
+        print("MPC solve ms  median {median:.2f}  p95 {p95:.2f}  max {max:.2f}".format(
+            **m["mpc_solve_ms"]))
+    print(f"wall {m['wall_s']:.1f} s; wrote {out / 'log.csv'}, {out / 'metrics.json'}"
+          + "".join(f", {p.name}" for p in figures))
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from mwmr.compare import compare
+
+    scenario = _scenario(args)
+    compare(scenario, Path(args.out), controllers=args.controllers or list(CONTROLLERS),
+            params=_params(args, scenario), progress=not args.quiet, workers=args.workers)
+    return 0
+
+
+def cmd_montecarlo(args: argparse.Namespace) -> int:
+    from mwmr.montecarlo import montecarlo
+
+    if args.trials < 1:
+        raise BadInput(f"--trials must be >= 1, got {args.trials}")
+    if args.workers is not None and args.workers < 1:
+        raise BadInput(f"--workers must be >= 1, got {args.workers}")
+    scenario = _scenario(args)
+    montecarlo(scenario, Path(args.out), trials=args.trials,
+               controllers=args.controllers or list(CONTROLLERS), workers=args.workers,
+               scheduler=args.scheduler, progress=not args.quiet)
+    return 0
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    from identification.identify import format_table, identify, write_results
+
+    fix = {}
+    for item in args.fix or []:
+        name, sep, value = item.partition("=")
+        try:
+            fix[name.strip()] = float(value)
+        except ValueError:
+            raise BadInput(f"--fix {item!r}: expected NAME=NUMBER, e.g. Jw=0.005") from None
+        if not sep:
+            raise BadInput(f"--fix {item!r}: expected NAME=NUMBER, e.g. Jw=0.005")
+    columns = {}
+    for item in args.column or []:
+        theirs, sep, ours = item.partition("=")
+        if not sep:
+            raise BadInput(f"--column {item!r}: expected THEIR_NAME=OUR_NAME, e.g. t=time")
+        columns[theirs] = ours
+    result = identify(Path(args.log), columns=columns or None, fix=fix or None,
+                      validation_log=Path(args.validation) if args.validation else None)
+    out = Path(args.out)
+    write_results(result, out)
+    print(format_table(result))
+    print(f"wrote {out} and {out.with_suffix('.toml')}")
+    return 0
+
+
+def cmd_estimators(args: argparse.Namespace) -> int:
+    from mwmr.estimators import estimator_study
+
+    estimator_study(_scenario(args), Path(args.out), progress=not args.quiet,
+                    quick=args.quick, workers=args.workers)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mwmr",
+        description="Observer-based hybrid event-triggered MPC for Mecanum-wheeled robots: "
+        "FMI co-simulation, comparisons and system identification.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def scenario_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("scenario", help="scenario TOML file, or a packaged name "
+                       "(lemniscate, lemniscate_nodist, circle, excitation)")
+        p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                       help="override a scenario key (repeatable)")
+        p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    def workers_arg(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--workers", type=int, default=None,
+                       help="Dask workers of a local cluster (default: CPU count; 1 = serial, "
+                       "in this process)")
+
+    p = sub.add_parser("build-fmu", help="compile the plant FMU and print its path")
+    p.add_argument("--out", help="also copy the FMU to this path")
+    p.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    p.set_defaults(func=cmd_build_fmu)
+
+    p = sub.add_parser("info", help="list the FMU's variables with units and start values")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("run", help="co-simulate one controller on a scenario")
+    scenario_args(p)
+    p.add_argument("--controller", default="smo-hetmpc",
+                   choices=[*CONTROLLERS, OPEN_LOOP],
+                   help="controller (default smo-hetmpc; open-loop plays [excitation])")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--params", help="parameter TOML for the controller's model "
+                   "(e.g. from mwmr identify)")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("compare", help="all controllers on one scenario: Table 1, Figs. 2-6")
+    scenario_args(p)
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS))
+    p.add_argument("--params", help="parameter TOML for the controllers' model")
+    workers_arg(p)
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("montecarlo", help="repeated trials of eq. (36): Table 2, Fig. 7")
+    scenario_args(p)
+    p.add_argument("--trials", type=int, default=30, help="number of trials (default 30)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS))
+    workers_arg(p)
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    p.set_defaults(func=cmd_montecarlo)
+
+    p = sub.add_parser("identify", help="fit m, Jz, Jw, D_theta, fc1..fc4 from a log")
+    p.add_argument("log", help="CSV log with time tau1..tau4 theta1..theta4 x y phi")
+    p.add_argument("--out", required=True, help="result JSON (a parameter TOML is written "
+                   "beside it)")
+    p.add_argument("--fix", action="append", metavar="NAME=VALUE",
+                   help="hold a parameter at a known value (repeatable)")
+    p.add_argument("--column", action="append", metavar="THEIRS=OURS",
+                   help="map a column name of the log to ours (repeatable)")
+    p.add_argument("--validation", help="second log for validation (default: held-out tail)")
+    p.set_defaults(func=cmd_identify)
+
+    p = sub.add_parser("estimators", help="SMO vs ESO vs EKF study on a scenario")
+    scenario_args(p)
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--quick", action="store_true", help="shorter runs (for a smoke test)")
+    workers_arg(p)
+    p.set_defaults(func=cmd_estimators)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``mwmr`` console command."""
+    from identification.data import IdentificationError
+
+    from controller.master import RunError
+    from mwmr.params import ParamsError
+    from plant_fmu.build import BuildError
+    from scenarios.loader import ScenarioError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (BadInput, ScenarioError, IdentificationError, ParamsError) as exc:
+        print(f"mwmr: error: {exc}", file=sys.stderr)
+        return 2
+    except (RunError, BuildError) as exc:
+        print(f"mwmr: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("mwmr: interrupted; logs written so far are on disk", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

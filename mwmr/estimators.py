@@ -1,0 +1,173 @@
+"""``mwmr estimators``: the paper's SMO against an ESO and a Kalman baseline (filterpy EKF).
+
+For every case of a sweep over pose noise and disturbance shape:
+
+* **open loop**: one closed-loop run (HETMPC without observer) is logged; every estimator
+  is fed the same logged measurements (pose, encoder increments), so they see identical
+  data. Reported per disturbance component: RMSE after ``SETTLE_S``, settling time (last
+  time the error leaves the band ``BAND``), chattering (total variation of the estimate
+  per second) and CPU time per update;
+* **closed loop**: each estimator inside HETMPC: IAE, ISE and triggers.
+
+The EKF's measurement noise comes from the case's ``[sensors] pose_noise`` (floored by
+``observer.ekf_r_floor``), never tuned per case. The SMO runs with the paper's gains
+(``smo``) and with gains tuned once for noise (``smo-tuned``, TUNED_SMO).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from controller.compose import observer_settings
+from controller.observers import make_observer
+from mwmr.files import write_atomic, write_json_atomic
+from mwmr.parallel import Job, run_many
+from plant_fmu.reference import RobotParams
+
+#: pose noise std [m, m, rad]: 1 mm goes with 0.002 rad (as in the identification issue)
+NOISE = {"0mm": (0.0, 0.0, 0.0), "1mm": (0.001, 0.001, 0.002), "5mm": (0.005, 0.005, 0.01)}
+#: disturbance shapes; "paper" keeps the scenario's own [disturbance] (eq. 35)
+SHAPES = {
+    "paper": None,
+    "step": {"fx": "0.2*step(t-20)", "fy": "-0.15*step(t-40)", "fw": "0.05*step(t-60)"},
+    "fast": {"fx": "0.1*sin(1.0*t)", "fy": "0.1*cos(0.7*t)", "fw": "0.03*sin(1.3*t)"},
+}
+#: SMO gains tuned once for noise: the linearized observer rate K1 K2 lowered from 25 /s to
+#: 2 /s (K2 = 0.4), the switching term K3 dropped; chosen as the rate that minimized the
+#: estimate RMSE at 1 mm pose noise over K1 K2 in {0.5, 1, 2, 5, 10, 25} /s (paper disturbance).
+TUNED_SMO = {"observer.smo_k1": 5.0, "observer.smo_k2": 0.4, "observer.smo_k3": 1e-9}
+#: estimator row -> (observer kind, scenario overrides)
+ESTIMATORS = {
+    "smo": ("smo", {}),
+    "smo-tuned": ("smo", TUNED_SMO),
+    "eso": ("eso", {}),
+    "ekf": ("ekf", {}),
+}
+SETTLE_S = 5.0
+BAND = np.array([0.02, 0.02, 0.01])  # settling band per component [m/s, m/s, rad/s]
+COMPONENTS = ("fx", "fy", "fw")
+
+
+def case_scenario(scenario, noise: str, shape: str):
+    """The scenario of one sweep case."""
+    overrides = {"sensors.pose_noise": list(NOISE[noise])}
+    if SHAPES[shape] is not None:
+        overrides.update({f"disturbance.{k}": v for k, v in SHAPES[shape].items()})
+    return scenario.with_overrides(**overrides)
+
+
+def replay(observer, log: pd.DataFrame, step: float) -> tuple[np.ndarray, float]:
+    """Feed an observer the logged measurements; returns estimates (N, 3) and CPU s/update."""
+    pose = log[["x", "y", "phi"]].to_numpy()
+    theta = log[["theta1", "theta2", "theta3", "theta4"]].to_numpy()
+    est = np.zeros((len(log), 3))
+    observer.reset(pose[0])
+    c0 = time.process_time()
+    for k in range(1, len(log)):
+        est[k] = observer.update(pose[k], (theta[k] - theta[k - 1]) / step, step)
+    cpu = (time.process_time() - c0) / max(len(log) - 1, 1)
+    return est, cpu
+
+
+def estimate_stats(times: np.ndarray, est: np.ndarray, truth: np.ndarray) -> dict:
+    """RMSE after SETTLE_S, settling time, chattering per component."""
+    out = {}
+    after = times >= SETTLE_S
+    duration = times[-1] - times[0]
+    for j, comp in enumerate(COMPONENTS):
+        err = est[:, j] - truth[:, j]
+        outside = np.nonzero(np.abs(err) > BAND[j])[0]
+        settle = 0.0 if outside.size == 0 else (
+            None if outside[-1] == len(err) - 1 else float(times[outside[-1] + 1]))
+        out[comp] = {
+            "rmse": float(np.sqrt(np.mean(err[after] ** 2))),
+            "settling_s": settle,
+            "chattering_per_s": float(np.sum(np.abs(np.diff(est[:, j]))) / duration),
+        }
+    return out
+
+
+def _plot_case(times, truth, estimates: dict[str, np.ndarray], title: str, path: Path) -> None:
+    fig = Figure(figsize=(7, 6.5))
+    axes = fig.subplots(3, 1, sharex=True)
+    for j, (ax, comp) in enumerate(zip(axes, COMPONENTS, strict=True)):
+        ax.plot(times, truth[:, j], "k", lw=1.6, label="true")
+        for name, est in estimates.items():
+            ax.plot(times, est[:, j], lw=0.8, label=name)
+        ax.set_ylabel(comp)
+        ax.grid(alpha=0.3)
+    axes[0].set_title(title)
+    axes[0].legend(fontsize=7, ncol=5)
+    axes[-1].set_xlabel("time [s]")
+    write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+
+
+def estimator_study(scenario, out_dir: Path, progress: bool = True, quick: bool = False,
+                    workers: int | None = None) -> dict:
+    """Run the sweep; write ``summary.json``, ``open_loop.csv``, ``closed_loop.csv``, plots.
+
+    quick: 40 s runs and only the noise-free and 5 mm cases of the paper's disturbance.
+    """
+    out_dir = Path(out_dir)
+    if quick:
+        scenario = scenario.with_overrides(**{"simulation.duration": 40.0})
+        cases = [("0mm", "paper"), ("5mm", "paper")]
+    else:
+        cases = [(n, s) for s in SHAPES for n in NOISE]
+    scenarios = {c: case_scenario(scenario, *c) for c in cases}
+    jobs = [Job(scenarios[c], "hetmpc") for c in cases]
+    rows_cl = [(c, name) for c in cases for name in ESTIMATORS]
+    jobs += [Job(scenarios[c].with_overrides(**ESTIMATORS[name][1]),
+                 f"{ESTIMATORS[name][0]}-hetmpc") for c, name in rows_cl]
+    results = run_many(jobs, workers=workers, progress=progress, keep_logs=True,
+                       desc="estimator runs")
+    failed = [r["error"] for r in results if r["error"]]
+    if failed:
+        from controller.master import RunError
+
+        raise RunError("; ".join(failed))
+    shared, closed = results[:len(cases)], results[len(cases):]
+    params = RobotParams.from_fmu_names(scenario.plant.fmu_start_values())
+    open_rows, closed_rows = [], []
+    for c, res in zip(cases, shared, strict=True):
+        log = res["log"]
+        times = log["time"].to_numpy()
+        truth = log[list(COMPONENTS)].to_numpy()
+        estimates = {}
+        for name, (kind, overrides) in ESTIMATORS.items():
+            sc = scenarios[c].with_overrides(**overrides)
+            observer = make_observer(kind, params, observer_settings(sc))
+            est, cpu = replay(observer, log, sc.simulation.step)
+            estimates[name] = est
+            for comp, st in estimate_stats(times, est, truth).items():
+                open_rows.append({"noise": c[0], "shape": c[1], "estimator": name,
+                                  "component": comp, **st, "cpu_us_per_update": cpu * 1e6})
+        _plot_case(times, truth, estimates, f"pose noise {c[0]}, disturbance {c[1]}",
+                   out_dir / f"estimates_{c[0]}_{c[1]}.png")
+    for (c, name), res in zip(rows_cl, closed, strict=True):
+        m = res["metrics"]
+        closed_rows.append({"noise": c[0], "shape": c[1], "estimator": name,
+                            "triggers": m["triggers"],
+                            **{f"iae_{a}": m["iae"][a] for a in ("x", "y", "phi")},
+                            **{f"ise_{a}": m["ise"][a] for a in ("x", "y", "phi")},
+                            "observer_failures": m["observer_failures"]})
+    open_df, closed_df = pd.DataFrame(open_rows), pd.DataFrame(closed_rows)
+    summary = {"scenario": str(scenario.source), "settle_s": SETTLE_S, "band": BAND.tolist(),
+               "open_loop": open_rows, "closed_loop": closed_rows}
+    write_atomic(out_dir / "open_loop.csv", lambda tmp: open_df.to_csv(tmp, index=False))
+    write_atomic(out_dir / "closed_loop.csv", lambda tmp: closed_df.to_csv(tmp, index=False))
+    write_json_atomic(out_dir / "summary.json", summary)
+    pivot = open_df.pivot_table(index=["noise", "shape", "estimator"], columns="component",
+                                values="rmse", sort=False)
+    print(f"Disturbance-estimate RMSE after {SETTLE_S:.0f} s (open loop, shared data):")
+    print(pivot.to_string(float_format=lambda v: f"{v:.4f}"))
+    print("\nClosed loop (estimator inside HETMPC):")
+    print(closed_df.set_index(["noise", "shape", "estimator"])[
+        ["triggers", "iae_x", "iae_y", "iae_phi"]].to_string(float_format=lambda v: f"{v:.3f}"))
+    print(f"\nwrote {out_dir / 'summary.json'}, open_loop.csv, closed_loop.csv and plots")
+    return summary

@@ -1,0 +1,83 @@
+"""Many co-simulation runs at once: serially in this process or as tasks on Dask.
+
+A job is a scenario, a controller name and an optional output folder. Every run is
+deterministic (seeded sensors, fixed-step FMU), so serial, local-cluster and remote-cluster
+execution give identical metrics.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from plant_fmu.build import fmu_path
+from plant_fmu.reference import RobotParams
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run: ``controller`` on ``scenario``; ``out_dir`` keeps its log and metrics;
+    ``params`` is the controller's model (default: the plant's parameters)."""
+
+    scenario: object
+    controller: str
+    out_dir: Path | None = None
+    params: RobotParams | None = None
+
+
+def run_job(scenario_data: dict, controller: str, out_dir: str | None,
+            params: RobotParams | None, fmu: str, keep_log: bool) -> dict:
+    """Run one job (also the Dask task): ``{"metrics", "log", "error"}``."""
+    from controller.master import RunError, run_scenario
+    from scenarios.loader import Scenario
+
+    scenario = Scenario.from_dict(scenario_data)
+    try:
+        result = run_scenario(scenario, controller, Path(out_dir) if out_dir else None,
+                              params=params, progress=False, fmu=Path(fmu))
+    except RunError as exc:
+        return {"metrics": None, "log": None, "error": str(exc)}
+    return {"metrics": result.metrics, "log": result.log if keep_log else None, "error": None}
+
+
+def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None = None,
+             progress: bool = True, keep_logs: bool = False, desc: str = "runs") -> list[dict]:
+    """Run ``jobs``; returns their results in the order of ``jobs``.
+
+    workers: processes of a local Dask cluster (default: the CPU count); 1 runs in this
+    process without Dask. scheduler: address of an existing Dask scheduler (then
+    ``workers`` is ignored).
+    """
+    fmu = str(fmu_path())  # build once, before any worker needs it
+    args = [(j.scenario.to_dict(), j.controller, str(j.out_dir) if j.out_dir else None,
+             j.params, fmu, keep_logs) for j in jobs]
+    workers = workers or os.cpu_count() or 1
+    bar = tqdm(total=len(jobs), desc=desc, unit="run", disable=not progress)
+    try:
+        if scheduler is None and (workers == 1 or len(jobs) == 1):
+            results = []
+            for a in args:
+                results.append(run_job(*a))
+                bar.update()
+            return results
+        from dask.distributed import Client, LocalCluster, as_completed
+
+        cluster = None
+        if scheduler is None:
+            cluster = LocalCluster(n_workers=min(workers, len(jobs)), threads_per_worker=1,
+                                   processes=True, dashboard_address=None)
+        client = Client(scheduler or cluster)
+        try:
+            futures = [client.submit(run_job, *a, pure=False) for a in args]
+            for _ in as_completed(futures):
+                bar.update()
+            return client.gather(futures)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    finally:
+        bar.close()

@@ -1,0 +1,864 @@
+/*
+ * Generic FMI 2.0 layer (Co-Simulation and Model Exchange from one source), in the manner
+ * of the Modelica Reference-FMUs: everything model specific is behind model.h.
+ *
+ * DESIGN.md section 3 fixes the contract:
+ *  - Co-Simulation doStep integrates with classic RK4 using n = ceil(H / h_max) equal
+ *    sub-steps, inputs held constant over the communication step;
+ *  - Model Exchange exposes the N_STATES continuous states and their derivatives;
+ *  - get/set/serialize FMU state (exact round trip);
+ *  - bad calls return fmi2Error and log a message naming the problem through the
+ *    logger callback.  A rejected call leaves the instance unchanged, so the master
+ *    may correct it and continue (more lenient than the standard requires);
+ *  - no global mutable state: instances are independent.
+ */
+#include <math.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+#include "model.h"
+
+/* Subnormal numbers (|v| < 2.2e-308, reached when friction brings a free robot to rest)
+   make x86 arithmetic about ten times slower.  doStep therefore flushes them to zero
+   (FTZ/DAZ), restoring the caller's floating-point control word on return. */
+#if defined(__SSE2__) || defined(_M_X64)
+#include <xmmintrin.h>
+#define FLUSH_DENORMALS_BEGIN const unsigned int saved_csr_ = _mm_getcsr(); \
+    _mm_setcsr(saved_csr_ | 0x8040u)
+#define FLUSH_DENORMALS_END _mm_setcsr(saved_csr_)
+#else
+#define FLUSH_DENORMALS_BEGIN do { } while (0)
+#define FLUSH_DENORMALS_END do { } while (0)
+#endif
+
+/* ---------------------------------------------------------------- instance */
+
+typedef enum {
+    MODE_INSTANTIATED = 1 << 0,
+    MODE_INIT = 1 << 1,
+    MODE_STEP_COMPLETE = 1 << 2,   /* CS: slave initialized, between doStep calls */
+    MODE_EVENT = 1 << 3,           /* ME */
+    MODE_CONTINUOUS = 1 << 4,      /* ME */
+    MODE_TERMINATED = 1 << 5
+} Mode;
+
+#define MODE_ANY (MODE_INSTANTIATED | MODE_INIT | MODE_STEP_COMPLETE | MODE_EVENT | \
+                  MODE_CONTINUOUS | MODE_TERMINATED)
+#define MODE_SIMULATING (MODE_STEP_COMPLETE | MODE_EVENT | MODE_CONTINUOUS)
+
+enum {
+    CAT_EVENTS = 1 << 0,
+    CAT_WARNING = 1 << 1,
+    CAT_ERROR = 1 << 2,
+    CAT_CALLS = 1 << 3,
+    CAT_ALL = CAT_EVENTS | CAT_WARNING | CAT_ERROR | CAT_CALLS
+};
+
+static const struct { const char *name; int bit; } log_categories[] = {
+    {"logEvents", CAT_EVENTS},
+    {"logStatusWarning", CAT_WARNING},
+    {"logStatusError", CAT_ERROR},
+    {"logCalls", CAT_CALLS},
+    {"logAll", CAT_ALL},
+};
+#define N_LOG_CATEGORIES (sizeof(log_categories) / sizeof(log_categories[0]))
+
+typedef struct {
+    char *name;
+    fmi2Type type;
+    fmi2CallbackFunctions cb;
+    fmi2Boolean logging_on;
+    int categories;
+    Mode mode;
+    double time;
+    int dirty;            /* calculated variables are out of date */
+    ModelData data;
+} Instance;
+
+/* The FMU state a master may save and restore (fmi2GetFMUstate & co.). */
+#define SNAPSHOT_MAGIC 0x4d574d52u   /* "MWMR" */
+#define SNAPSHOT_VERSION 1u
+
+typedef struct {
+    uint32_t magic;
+    uint32_t version;
+    int32_t type;
+    int32_t mode;
+    double time;
+    ModelData data;
+} Snapshot;
+
+/* ------------------------------------------------------------------ logging */
+
+static void vlog_message(const fmi2CallbackFunctions *cb, const char *instance_name,
+                         fmi2Status status, const char *category, const char *fmt,
+                         va_list args) {
+    char raw[1024], escaped[2048];
+    size_t j = 0;
+    if (!cb || !cb->logger) return;
+    vsnprintf(raw, sizeof(raw), fmt, args);
+    /* the message is itself a printf format for the logger, and '#' starts a variable
+       reference (FMI 2.0 section 2.1.5): escape both */
+    for (size_t i = 0; raw[i] != '\0' && j + 2 < sizeof(escaped); i++) {
+        if (raw[i] == '%' || raw[i] == '#') escaped[j++] = raw[i];
+        escaped[j++] = raw[i];
+    }
+    escaped[j] = '\0';
+    cb->logger(cb->componentEnvironment, instance_name ? instance_name : MODEL_IDENTIFIER,
+               status, category, escaped);
+}
+
+/* Errors are always logged; other messages only with logging on and the category enabled. */
+static void log_msg(const Instance *inst, fmi2Status status, int category, const char *fmt,
+                    ...) {
+    const char *cat_name = status >= fmi2Error ? "logStatusError"
+                         : status == fmi2Warning ? "logStatusWarning"
+                         : category == CAT_CALLS ? "logCalls" : "logEvents";
+    va_list args;
+    if (status < fmi2Error && (!inst->logging_on || !(inst->categories & category))) return;
+    va_start(args, fmt);
+    vlog_message(&inst->cb, inst->name, status, cat_name, fmt, args);
+    va_end(args);
+}
+
+#define log_error(inst, ...) log_msg((inst), fmi2Error, CAT_ERROR, __VA_ARGS__)
+
+static const char *mode_name(Mode mode) {
+    switch (mode) {
+        case MODE_INSTANTIATED: return "Instantiated";
+        case MODE_INIT: return "InitializationMode";
+        case MODE_STEP_COMPLETE: return "StepComplete";
+        case MODE_EVENT: return "EventMode";
+        case MODE_CONTINUOUS: return "ContinuousTimeMode";
+        case MODE_TERMINATED: return "Terminated";
+    }
+    return "unknown";
+}
+
+/* Reject a call made in the wrong mode (and a null instance, which cannot log). */
+static int allowed(const Instance *inst, const char *fname, int modes) {
+    if (!inst) return 0;
+    if (!(inst->mode & modes)) {
+        log_error(inst, "%s: not allowed in state %s", fname, mode_name(inst->mode));
+        return 0;
+    }
+    log_msg(inst, fmi2OK, CAT_CALLS, "%s", fname);
+    return 1;
+}
+
+static int only_for(const Instance *inst, const char *fname, fmi2Type type) {
+    if (inst->type != type) {
+        log_error(inst, "%s: only available for %s", fname,
+                  type == fmi2CoSimulation ? "Co-Simulation" : "Model Exchange");
+        return 0;
+    }
+    return 1;
+}
+
+#define CHECK(fname, modes) \
+    Instance *inst = (Instance *)c; \
+    if (!allowed(inst, fname, modes)) return fmi2Error
+
+#define CHECK_PTR(ptr, fname, what) \
+    if (!(ptr)) { log_error(inst, "%s: %s is NULL", fname, what); return fmi2Error; }
+
+/* ------------------------------------------------------------------ helpers */
+
+static void *alloc_mem(const fmi2CallbackFunctions *cb, size_t size) {
+    return cb->allocateMemory ? cb->allocateMemory(1, size) : calloc(1, size);
+}
+
+static void free_mem(const fmi2CallbackFunctions *cb, void *p) {
+    if (!p) return;
+    if (cb->freeMemory) cb->freeMemory(p); else free(p);
+}
+
+/* Bring the calculated variables (initial states during initialization, wheel speeds,
+   derivatives) up to date. */
+static void update(Instance *inst) {
+    if (!inst->dirty) return;
+    if (inst->mode & (MODE_INSTANTIATED | MODE_INIT)) model_initial_states(&inst->data);
+    model_calculate_values(&inst->data);
+    inst->dirty = 0;
+}
+
+static int settable(VarKind kind, Mode mode) {
+    switch (kind) {
+        case KIND_INPUT: return mode != MODE_TERMINATED;
+        case KIND_PARAMETER:
+        case KIND_STATE_EXACT: return (mode & (MODE_INSTANTIATED | MODE_INIT)) != 0;
+        default: return 0;
+    }
+}
+
+static const char *kind_name(VarKind kind) {
+    switch (kind) {
+        case KIND_PARAMETER: return "fixed parameter";
+        case KIND_INPUT: return "input";
+        case KIND_STATE_EXACT: return "state";
+        case KIND_STATE_CALC: return "state calculated from its start parameter";
+        case KIND_CALCULATED: return "calculated variable";
+    }
+    return "variable";
+}
+
+/* ----------------------------------------------- inquiry, logging, lifecycle */
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                               const fmi2String categories[]) {
+    CHECK("fmi2SetDebugLogging", MODE_ANY);
+    int mask = 0;
+    if (nCategories > 0) CHECK_PTR(categories, "fmi2SetDebugLogging", "categories");
+    for (size_t i = 0; i < nCategories; i++) {
+        int found = 0;
+        for (size_t k = 0; k < N_LOG_CATEGORIES; k++) {
+            if (categories[i] && strcmp(categories[i], log_categories[k].name) == 0) {
+                mask |= log_categories[k].bit;
+                found = 1;
+            }
+        }
+        if (!found) {
+            log_error(inst, "fmi2SetDebugLogging: unknown log category '%s'",
+                      categories[i] ? categories[i] : "(null)");
+            return fmi2Error;
+        }
+    }
+    inst->logging_on = loggingOn;
+    inst->categories = nCategories > 0 ? mask : CAT_ALL;
+    return fmi2OK;
+}
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation,
+                              const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                              fmi2Boolean loggingOn) {
+    Instance tmp;
+    Instance *inst;
+    (void)fmuResourceLocation;
+    (void)visible;
+    if (!functions) return NULL;
+    memset(&tmp, 0, sizeof(tmp));
+    tmp.cb = *functions;
+    tmp.name = (char *)(instanceName ? instanceName : MODEL_IDENTIFIER);
+    if (!instanceName || instanceName[0] == '\0') {
+        log_error(&tmp, "fmi2Instantiate: instanceName must be a non-empty string");
+        return NULL;
+    }
+    if (!fmuGUID || strcmp(fmuGUID, MODEL_GUID) != 0) {
+        log_error(&tmp, "fmi2Instantiate: GUID %s does not match this binary's %s",
+                  fmuGUID ? fmuGUID : "(null)", MODEL_GUID);
+        return NULL;
+    }
+    if (fmuType != fmi2CoSimulation && fmuType != fmi2ModelExchange) {
+        log_error(&tmp, "fmi2Instantiate: unknown fmuType %d", (int)fmuType);
+        return NULL;
+    }
+    inst = (Instance *)alloc_mem(functions, sizeof(Instance));
+    if (!inst) {
+        log_error(&tmp, "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    memset(inst, 0, sizeof(*inst));
+    inst->cb = *functions;
+    inst->name = (char *)alloc_mem(functions, strlen(instanceName) + 1);
+    if (!inst->name) {
+        free_mem(functions, inst);
+        log_error(&tmp, "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    strcpy(inst->name, instanceName);
+    inst->type = fmuType;
+    inst->logging_on = loggingOn;
+    inst->categories = CAT_ALL;
+    inst->mode = MODE_INSTANTIATED;
+    inst->time = 0.0;
+    model_set_start_values(&inst->data);
+    inst->dirty = 1;
+    log_msg(inst, fmi2OK, CAT_EVENTS, "instantiated %s as %s", instanceName,
+            fmuType == fmi2CoSimulation ? "Co-Simulation" : "Model Exchange");
+    return inst;
+}
+
+void fmi2FreeInstance(fmi2Component c) {
+    Instance *inst = (Instance *)c;
+    if (!inst) return;
+    fmi2CallbackFunctions cb = inst->cb;
+    free_mem(&cb, inst->name);
+    free_mem(&cb, inst);
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
+                               fmi2Real tolerance, fmi2Real startTime,
+                               fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
+    CHECK("fmi2SetupExperiment", MODE_INSTANTIATED);
+    (void)toleranceDefined;
+    (void)tolerance;
+    (void)stopTimeDefined;
+    (void)stopTime;
+    if (!isfinite(startTime)) {
+        log_error(inst, "fmi2SetupExperiment: startTime = %g is not finite", startTime);
+        return fmi2Error;
+    }
+    inst->time = startTime;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    CHECK("fmi2EnterInitializationMode", MODE_INSTANTIATED);
+    inst->mode = MODE_INIT;
+    inst->dirty = 1;
+    return fmi2OK;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    char msg[256];
+    CHECK("fmi2ExitInitializationMode", MODE_INIT);
+    if (model_check_parameters(&inst->data, msg, sizeof(msg)) != 0) {
+        log_error(inst, "fmi2ExitInitializationMode: invalid parameter: %s", msg);
+        return fmi2Error;
+    }
+    model_initial_states(&inst->data);
+    inst->mode = inst->type == fmi2CoSimulation ? MODE_STEP_COMPLETE : MODE_EVENT;
+    inst->dirty = 1;
+    update(inst);
+    return fmi2OK;
+}
+
+fmi2Status fmi2Terminate(fmi2Component c) {
+    CHECK("fmi2Terminate", MODE_SIMULATING | MODE_TERMINATED);
+    inst->mode = MODE_TERMINATED;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Reset(fmi2Component c) {
+    CHECK("fmi2Reset", MODE_ANY);
+    inst->mode = MODE_INSTANTIATED;
+    inst->time = 0.0;
+    model_set_start_values(&inst->data);
+    inst->dirty = 1;
+    return fmi2OK;
+}
+
+/* --------------------------------------------------------- get/set values */
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                       fmi2Real value[]) {
+    CHECK("fmi2GetReal", MODE_ANY);
+    if (nvr == 0) return fmi2OK;
+    CHECK_PTR(vr, "fmi2GetReal", "vr");
+    CHECK_PTR(value, "fmi2GetReal", "value");
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= N_REAL) {
+            log_error(inst, "fmi2GetReal: unknown Real value reference %u", vr[i]);
+            return fmi2Error;
+        }
+    }
+    update(inst);
+    for (size_t i = 0; i < nvr; i++) value[i] = inst->data.real[vr[i]];
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Integer value[]) {
+    CHECK("fmi2GetInteger", MODE_ANY);
+    if (nvr == 0) return fmi2OK;
+    CHECK_PTR(vr, "fmi2GetInteger", "vr");
+    CHECK_PTR(value, "fmi2GetInteger", "value");
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= N_INTEGER) {
+            log_error(inst, "fmi2GetInteger: unknown Integer value reference %u", vr[i]);
+            return fmi2Error;
+        }
+    }
+    for (size_t i = 0; i < nvr; i++) value[i] = inst->data.integer[vr[i]];
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Boolean value[]) {
+    CHECK("fmi2GetBoolean", MODE_ANY);
+    (void)value;
+    if (nvr == 0) return fmi2OK;
+    log_error(inst, "fmi2GetBoolean: the model has no Boolean variables (value reference %u)",
+              vr ? vr[0] : 0u);
+    return fmi2Error;
+}
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         fmi2String value[]) {
+    CHECK("fmi2GetString", MODE_ANY);
+    (void)value;
+    if (nvr == 0) return fmi2OK;
+    log_error(inst, "fmi2GetString: the model has no String variables (value reference %u)",
+              vr ? vr[0] : 0u);
+    return fmi2Error;
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                       const fmi2Real value[]) {
+    CHECK("fmi2SetReal", MODE_ANY & ~MODE_TERMINATED);
+    if (nvr == 0) return fmi2OK;
+    CHECK_PTR(vr, "fmi2SetReal", "vr");
+    CHECK_PTR(value, "fmi2SetReal", "value");
+    /* validate everything first: a rejected call changes nothing */
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= N_REAL) {
+            log_error(inst, "fmi2SetReal: unknown Real value reference %u", vr[i]);
+            return fmi2Error;
+        }
+        const VarInfo *v = &model_real_vars[vr[i]];
+        if (!settable(v->kind, inst->mode)) {
+            log_error(inst, "fmi2SetReal: %s (%s) cannot be set in state %s", v->name,
+                      kind_name(v->kind), mode_name(inst->mode));
+            return fmi2Error;
+        }
+        if (!isfinite(value[i])) {
+            log_error(inst, "fmi2SetReal: value of %s is not finite (%g)", v->name, value[i]);
+            return fmi2Error;
+        }
+    }
+    for (size_t i = 0; i < nvr; i++) inst->data.real[vr[i]] = value[i];
+    inst->dirty = 1;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Integer value[]) {
+    CHECK("fmi2SetInteger", MODE_ANY & ~MODE_TERMINATED);
+    if (nvr == 0) return fmi2OK;
+    CHECK_PTR(vr, "fmi2SetInteger", "vr");
+    CHECK_PTR(value, "fmi2SetInteger", "value");
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= N_INTEGER) {
+            log_error(inst, "fmi2SetInteger: unknown Integer value reference %u", vr[i]);
+            return fmi2Error;
+        }
+        const VarInfo *v = &model_integer_vars[vr[i]];
+        if (!settable(v->kind, inst->mode)) {
+            log_error(inst, "fmi2SetInteger: %s (%s) cannot be set in state %s", v->name,
+                      kind_name(v->kind), mode_name(inst->mode));
+            return fmi2Error;
+        }
+    }
+    for (size_t i = 0; i < nvr; i++) inst->data.integer[vr[i]] = value[i];
+    inst->dirty = 1;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Boolean value[]) {
+    CHECK("fmi2SetBoolean", MODE_ANY);
+    (void)value;
+    if (nvr == 0) return fmi2OK;
+    log_error(inst, "fmi2SetBoolean: the model has no Boolean variables (value reference %u)",
+              vr ? vr[0] : 0u);
+    return fmi2Error;
+}
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         const fmi2String value[]) {
+    CHECK("fmi2SetString", MODE_ANY);
+    (void)value;
+    if (nvr == 0) return fmi2OK;
+    log_error(inst, "fmi2SetString: the model has no String variables (value reference %u)",
+              vr ? vr[0] : 0u);
+    return fmi2Error;
+}
+
+/* ---------------------------------------------------------------- FMU state */
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    CHECK("fmi2GetFMUstate", MODE_ANY);
+    CHECK_PTR(FMUstate, "fmi2GetFMUstate", "FMUstate");
+    Snapshot *s = (Snapshot *)*FMUstate;
+    if (s && s->magic != SNAPSHOT_MAGIC) {
+        log_error(inst, "fmi2GetFMUstate: *FMUstate is not a state of this FMU");
+        return fmi2Error;
+    }
+    if (!s) {
+        s = (Snapshot *)alloc_mem(&inst->cb, sizeof(Snapshot));
+        if (!s) {
+            log_error(inst, "fmi2GetFMUstate: out of memory");
+            return fmi2Error;
+        }
+    }
+    memset(s, 0, sizeof(*s));
+    s->magic = SNAPSHOT_MAGIC;
+    s->version = SNAPSHOT_VERSION;
+    s->type = (int32_t)inst->type;
+    s->mode = (int32_t)inst->mode;
+    s->time = inst->time;
+    memcpy(&s->data, &inst->data, sizeof(ModelData));
+    *FMUstate = s;
+    return fmi2OK;
+}
+
+static int check_snapshot(const Instance *inst, const Snapshot *s, const char *fname) {
+    if (!s || s->magic != SNAPSHOT_MAGIC || s->version != SNAPSHOT_VERSION) {
+        log_error(inst, "%s: not a state of this FMU (bad magic or version)", fname);
+        return 0;
+    }
+    if (s->type != (int32_t)inst->type) {
+        log_error(inst, "%s: state was taken from a %s instance", fname,
+                  s->type == fmi2CoSimulation ? "Co-Simulation" : "Model Exchange");
+        return 0;
+    }
+    if (!(s->mode & MODE_ANY) || (s->mode & (s->mode - 1)) != 0) {
+        log_error(inst, "%s: state holds an invalid mode %d", fname, (int)s->mode);
+        return 0;
+    }
+    return 1;
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
+    CHECK("fmi2SetFMUstate", MODE_ANY);
+    const Snapshot *s = (const Snapshot *)FMUstate;
+    if (!check_snapshot(inst, s, "fmi2SetFMUstate")) return fmi2Error;
+    inst->mode = (Mode)s->mode;
+    inst->time = s->time;
+    memcpy(&inst->data, &s->data, sizeof(ModelData));
+    inst->dirty = 1;
+    return fmi2OK;
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    CHECK("fmi2FreeFMUstate", MODE_ANY);
+    if (!FMUstate || !*FMUstate) return fmi2OK;
+    free_mem(&inst->cb, *FMUstate);
+    *FMUstate = NULL;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
+    CHECK("fmi2SerializedFMUstateSize", MODE_ANY);
+    CHECK_PTR(size, "fmi2SerializedFMUstateSize", "size");
+    if (!check_snapshot(inst, (const Snapshot *)FMUstate, "fmi2SerializedFMUstateSize")) {
+        return fmi2Error;
+    }
+    *size = sizeof(Snapshot);
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serialized[],
+                                 size_t size) {
+    CHECK("fmi2SerializeFMUstate", MODE_ANY);
+    CHECK_PTR(serialized, "fmi2SerializeFMUstate", "serializedState");
+    if (!check_snapshot(inst, (const Snapshot *)FMUstate, "fmi2SerializeFMUstate")) {
+        return fmi2Error;
+    }
+    if (size < sizeof(Snapshot)) {
+        log_error(inst, "fmi2SerializeFMUstate: buffer of %zu bytes is smaller than %zu", size,
+                  sizeof(Snapshot));
+        return fmi2Error;
+    }
+    memcpy(serialized, FMUstate, sizeof(Snapshot));
+    return fmi2OK;
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serialized[], size_t size,
+                                   fmi2FMUstate *FMUstate) {
+    Snapshot tmp;
+    CHECK("fmi2DeSerializeFMUstate", MODE_ANY);
+    CHECK_PTR(serialized, "fmi2DeSerializeFMUstate", "serializedState");
+    CHECK_PTR(FMUstate, "fmi2DeSerializeFMUstate", "FMUstate");
+    if (size != sizeof(Snapshot)) {
+        log_error(inst, "fmi2DeSerializeFMUstate: %zu bytes given, a state has %zu", size,
+                  sizeof(Snapshot));
+        return fmi2Error;
+    }
+    memcpy(&tmp, serialized, sizeof(Snapshot));
+    if (!check_snapshot(inst, &tmp, "fmi2DeSerializeFMUstate")) return fmi2Error;
+    Snapshot *s = (Snapshot *)*FMUstate;
+    if (s && s->magic != SNAPSHOT_MAGIC) {
+        log_error(inst, "fmi2DeSerializeFMUstate: *FMUstate is not a state of this FMU");
+        return fmi2Error;
+    }
+    if (!s) {
+        s = (Snapshot *)alloc_mem(&inst->cb, sizeof(Snapshot));
+        if (!s) {
+            log_error(inst, "fmi2DeSerializeFMUstate: out of memory");
+            return fmi2Error;
+        }
+    }
+    memcpy(s, &tmp, sizeof(Snapshot));
+    *FMUstate = s;
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown[],
+                                        size_t nUnknown, const fmi2ValueReference vKnown[],
+                                        size_t nKnown, const fmi2Real dvKnown[],
+                                        fmi2Real dvUnknown[]) {
+    CHECK("fmi2GetDirectionalDerivative", MODE_ANY);
+    (void)vUnknown; (void)nUnknown; (void)vKnown; (void)nKnown; (void)dvKnown; (void)dvUnknown;
+    log_error(inst, "fmi2GetDirectionalDerivative: not provided "
+                    "(providesDirectionalDerivative=false)");
+    return fmi2Error;
+}
+
+/* ------------------------------------------------------------ Co-Simulation */
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                       size_t nvr, const fmi2Integer order[],
+                                       const fmi2Real value[]) {
+    CHECK("fmi2SetRealInputDerivatives", MODE_ANY);
+    (void)vr; (void)order; (void)value;
+    if (nvr == 0) return fmi2OK;
+    log_error(inst, "fmi2SetRealInputDerivatives: not supported (canInterpolateInputs=false); "
+                    "inputs are held constant over a step");
+    return fmi2Error;
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                        size_t nvr, const fmi2Integer order[],
+                                        fmi2Real value[]) {
+    CHECK("fmi2GetRealOutputDerivatives", MODE_ANY);
+    (void)vr; (void)order; (void)value;
+    if (nvr == 0) return fmi2OK;
+    log_error(inst, "fmi2GetRealOutputDerivatives: not supported (maxOutputDerivativeOrder=0)");
+    return fmi2Error;
+}
+
+/* One classic Runge-Kutta step of length h on x (inputs held constant). */
+static void rk4_step(const ModelData *d, double *x, double h) {
+    double k1[N_STATES], k2[N_STATES], k3[N_STATES], k4[N_STATES], xt[N_STATES];
+    int i;
+    model_derivatives(d, x, k1);
+    for (i = 0; i < N_STATES; i++) xt[i] = x[i] + 0.5 * h * k1[i];
+    model_derivatives(d, xt, k2);
+    for (i = 0; i < N_STATES; i++) xt[i] = x[i] + 0.5 * h * k2[i];
+    model_derivatives(d, xt, k3);
+    for (i = 0; i < N_STATES; i++) xt[i] = x[i] + h * k3[i];
+    model_derivatives(d, xt, k4);
+    for (i = 0; i < N_STATES; i++) {
+        x[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+}
+
+#define MAX_SUBSTEPS 1.0e8
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                      fmi2Real communicationStepSize,
+                      fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
+    Instance *inst = (Instance *)c;
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (!inst) return fmi2Error;
+    if (!only_for(inst, "fmi2DoStep", fmi2CoSimulation)) return fmi2Error;
+    if (!allowed(inst, "fmi2DoStep", MODE_STEP_COMPLETE)) return fmi2Error;
+    const double tc = currentCommunicationPoint, H = communicationStepSize;
+    if (!(H > 0.0) || !isfinite(H)) {
+        log_error(inst, "fmi2DoStep: communicationStepSize = %g s must be positive and finite",
+                  H);
+        return fmi2Error;
+    }
+    if (!isfinite(tc) || fabs(tc - inst->time) > 1e-9 * fmax(1.0, fabs(inst->time))) {
+        log_error(inst, "fmi2DoStep: currentCommunicationPoint = %.17g s differs from the FMU "
+                        "time %.17g s (steps must be contiguous; roll back with fmi2SetFMUstate)",
+                  tc, inst->time);
+        return fmi2Error;
+    }
+    const double h_max = MODEL_MAX_STEP(&inst->data);
+    const double ratio = H / h_max;
+    if (ratio > MAX_SUBSTEPS) {
+        log_error(inst, "fmi2DoStep: step %g s needs more than %g sub-steps of h_max = %g s", H,
+                  MAX_SUBSTEPS, h_max);
+        return fmi2Error;
+    }
+    /* n = ceil(H / h_max); the factor absorbs rounding (0.1 / 0.001 = 100.00000000000001) */
+    long n = (long)ceil(ratio * (1.0 - 1e-12));
+    if (n < 1) n = 1;
+    const double h = H / (double)n;
+    double x[N_STATES];
+    memcpy(x, &inst->data.real[VR_STATE0], sizeof(x));
+    {
+        FLUSH_DENORMALS_BEGIN;
+        for (long k = 0; k < n; k++) rk4_step(&inst->data, x, h);
+        FLUSH_DENORMALS_END;
+    }
+    for (int i = 0; i < N_STATES; i++) {
+        if (!isfinite(x[i])) {
+            log_error(inst, "fmi2DoStep: state %s became non-finite during [%g, %g] s",
+                      model_real_vars[VR_STATE0 + i].name, tc, tc + H);
+            return fmi2Error;
+        }
+    }
+    memcpy(&inst->data.real[VR_STATE0], x, sizeof(x));
+    inst->time = tc + H;
+    inst->dirty = 1;
+    update(inst);
+    return fmi2OK;
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c) {
+    CHECK("fmi2CancelStep", MODE_ANY);
+    log_error(inst, "fmi2CancelStep: doStep never returns fmi2Pending, nothing to cancel");
+    return fmi2Error;
+}
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
+    CHECK("fmi2GetStatus", MODE_ANY);
+    (void)value;
+    log_error(inst, "fmi2GetStatus: status kind %d not available (no asynchronous doStep)",
+              (int)s);
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
+    CHECK("fmi2GetRealStatus", MODE_ANY);
+    CHECK_PTR(value, "fmi2GetRealStatus", "value");
+    if (s == fmi2LastSuccessfulTime) {
+        *value = inst->time;
+        return fmi2OK;
+    }
+    log_error(inst, "fmi2GetRealStatus: status kind %d not available", (int)s);
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
+    CHECK("fmi2GetIntegerStatus", MODE_ANY);
+    (void)value;
+    log_error(inst, "fmi2GetIntegerStatus: status kind %d not available", (int)s);
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
+    CHECK("fmi2GetBooleanStatus", MODE_ANY);
+    CHECK_PTR(value, "fmi2GetBooleanStatus", "value");
+    if (s == fmi2Terminated) {
+        *value = fmi2False;
+        return fmi2OK;
+    }
+    log_error(inst, "fmi2GetBooleanStatus: status kind %d not available", (int)s);
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
+    CHECK("fmi2GetStringStatus", MODE_ANY);
+    (void)value;
+    log_error(inst, "fmi2GetStringStatus: status kind %d not available", (int)s);
+    return fmi2Discard;
+}
+
+/* ----------------------------------------------------------- Model Exchange */
+
+#define CHECK_ME(fname, modes) \
+    Instance *inst = (Instance *)c; \
+    if (!inst) return fmi2Error; \
+    if (!only_for(inst, fname, fmi2ModelExchange)) return fmi2Error; \
+    if (!allowed(inst, fname, modes)) return fmi2Error
+
+fmi2Status fmi2EnterEventMode(fmi2Component c) {
+    CHECK_ME("fmi2EnterEventMode", MODE_EVENT | MODE_CONTINUOUS);
+    inst->mode = MODE_EVENT;
+    return fmi2OK;
+}
+
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo) {
+    CHECK_ME("fmi2NewDiscreteStates", MODE_EVENT);
+    CHECK_PTR(eventInfo, "fmi2NewDiscreteStates", "eventInfo");
+    /* no discrete states, no time or state events */
+    eventInfo->newDiscreteStatesNeeded = fmi2False;
+    eventInfo->terminateSimulation = fmi2False;
+    eventInfo->nominalsOfContinuousStatesChanged = fmi2False;
+    eventInfo->valuesOfContinuousStatesChanged = fmi2False;
+    eventInfo->nextEventTimeDefined = fmi2False;
+    eventInfo->nextEventTime = 0.0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) {
+    CHECK_ME("fmi2EnterContinuousTimeMode", MODE_EVENT);
+    inst->mode = MODE_CONTINUOUS;
+    return fmi2OK;
+}
+
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c,
+                                       fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode,
+                                       fmi2Boolean *terminateSimulation) {
+    CHECK_ME("fmi2CompletedIntegratorStep", MODE_CONTINUOUS);
+    (void)noSetFMUStatePriorToCurrentPoint;
+    CHECK_PTR(enterEventMode, "fmi2CompletedIntegratorStep", "enterEventMode");
+    CHECK_PTR(terminateSimulation, "fmi2CompletedIntegratorStep", "terminateSimulation");
+    *enterEventMode = fmi2False;
+    *terminateSimulation = fmi2False;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
+    CHECK_ME("fmi2SetTime", MODE_EVENT | MODE_CONTINUOUS);
+    if (!isfinite(time)) {
+        log_error(inst, "fmi2SetTime: time = %g is not finite", time);
+        return fmi2Error;
+    }
+    inst->time = time;
+    return fmi2OK;
+}
+
+static int check_nx(const Instance *inst, const char *fname, size_t nx) {
+    if (nx != N_STATES) {
+        log_error(inst, "%s: nx = %zu, the model has %d continuous states", fname, nx, N_STATES);
+        return 0;
+    }
+    return 1;
+}
+
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
+    CHECK_ME("fmi2SetContinuousStates", MODE_EVENT | MODE_CONTINUOUS);
+    if (!check_nx(inst, "fmi2SetContinuousStates", nx)) return fmi2Error;
+    CHECK_PTR(x, "fmi2SetContinuousStates", "x");
+    for (size_t i = 0; i < nx; i++) {
+        if (!isfinite(x[i])) {
+            log_error(inst, "fmi2SetContinuousStates: value of %s is not finite (%g)",
+                      model_real_vars[VR_STATE0 + i].name, x[i]);
+            return fmi2Error;
+        }
+    }
+    memcpy(&inst->data.real[VR_STATE0], x, nx * sizeof(double));
+    inst->dirty = 1;
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx) {
+    CHECK_ME("fmi2GetDerivatives", MODE_INIT | MODE_SIMULATING | MODE_TERMINATED);
+    if (!check_nx(inst, "fmi2GetDerivatives", nx)) return fmi2Error;
+    CHECK_PTR(derivatives, "fmi2GetDerivatives", "derivatives");
+    update(inst);
+    memcpy(derivatives, &inst->data.real[VR_DER0], nx * sizeof(double));
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni) {
+    CHECK_ME("fmi2GetEventIndicators", MODE_INIT | MODE_SIMULATING | MODE_TERMINATED);
+    (void)eventIndicators;
+    if (ni != 0) {
+        log_error(inst, "fmi2GetEventIndicators: ni = %zu, the model has no event indicators",
+                  ni);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
+    CHECK_ME("fmi2GetContinuousStates", MODE_INIT | MODE_SIMULATING | MODE_TERMINATED);
+    if (!check_nx(inst, "fmi2GetContinuousStates", nx)) return fmi2Error;
+    CHECK_PTR(x, "fmi2GetContinuousStates", "x");
+    update(inst);
+    memcpy(x, &inst->data.real[VR_STATE0], nx * sizeof(double));
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx) {
+    CHECK_ME("fmi2GetNominalsOfContinuousStates", MODE_ANY);
+    if (!check_nx(inst, "fmi2GetNominalsOfContinuousStates", nx)) return fmi2Error;
+    CHECK_PTR(x_nominal, "fmi2GetNominalsOfContinuousStates", "x_nominal");
+    for (size_t i = 0; i < nx; i++) x_nominal[i] = 1.0;
+    return fmi2OK;
+}

@@ -1,0 +1,151 @@
+"""Shared fixtures: the plant FMU built once per session (plant_fmu.build, DESIGN.md section 3)
+and a thin co-simulation driver around ``fmpy.fmi2.FMU2Slave`` that captures log messages."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi2 import (
+    FMU2Model,
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+from fmpy.model_description import ModelDescription
+
+from plant_fmu.build import build_fmu
+
+STATE_NAMES = ("x", "y", "phi", "vx", "vy", "vphi", "theta1", "theta2", "theta3", "theta4")
+INPUT_NAMES = ("tau1", "tau2", "tau3", "tau4", "fx", "fy", "fw")
+OUTPUT_NAMES = ("x", "y", "phi", "vx", "vy", "vphi", "w1", "w2", "w3", "w4",
+                "theta1", "theta2", "theta3", "theta4")
+
+
+@pytest.fixture(scope="session")
+def fmu_path() -> Path:
+    """The up-to-date plant FMU (compiled on first use, then taken from the cache)."""
+    return build_fmu()
+
+
+@dataclass(frozen=True)
+class FmuInfo:
+    path: Path
+    unzip_dir: str
+    md: ModelDescription
+    vr: dict[str, int]
+
+
+@pytest.fixture(scope="session")
+def fmu_info(fmu_path: Path, tmp_path_factory: pytest.TempPathFactory) -> FmuInfo:
+    """The FMU extracted once, with its model description and a name -> value reference map."""
+    unzip_dir = extract(str(fmu_path), str(tmp_path_factory.mktemp("fmu")))
+    md = read_model_description(str(fmu_path))
+    return FmuInfo(fmu_path, unzip_dir, md, {v.name: v.valueReference for v in md.modelVariables})
+
+
+class Plant:
+    """One FMU instance (CS or ME) with a Python logger that records every message."""
+
+    STATE_NAMES = STATE_NAMES
+    INPUT_NAMES = INPUT_NAMES
+    OUTPUT_NAMES = OUTPUT_NAMES
+
+    def __init__(self, info: FmuInfo, name: str, kind: str = "cs", logging_on: bool = False):
+        self.info = info
+        self.messages: list[tuple[int, str, str]] = []
+
+        def logger(_env, _name, status, category, message) -> None:
+            text = message.decode("utf-8", "replace").replace("%%", "%")
+            self.messages.append((status, category.decode(), text))
+
+        # keep the ctypes callbacks alive as long as the instance
+        self._logger = fmi2CallbackLoggerTYPE(logger)
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = self._logger
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        cls = FMU2Slave if kind == "cs" else FMU2Model
+        self.fmu = cls(guid=info.md.guid, unzipDirectory=info.unzip_dir,
+                       modelIdentifier="MWMR", instanceName=name)
+        self.fmu.instantiate(callbacks=self.callbacks, loggingOn=logging_on)
+        self.time = 0.0
+        self.freed = False
+
+    def vrs(self, names: Sequence[str]) -> list[int]:
+        return [self.info.vr[n] for n in names]
+
+    def initialize(self, params: dict[str, float] | None = None, start_time: float = 0.0) -> None:
+        """setupExperiment, enter init, set parameters (model_variant as Integer), exit init."""
+        params = dict(params or {})
+        self.fmu.setupExperiment(startTime=start_time)
+        self.time = start_time
+        self.fmu.enterInitializationMode()
+        if "model_variant" in params:
+            self.fmu.setInteger(self.vrs(["model_variant"]), [int(params.pop("model_variant"))])
+        if params:
+            self.fmu.setReal(self.vrs(list(params)), [float(v) for v in params.values()])
+        self.fmu.exitInitializationMode()
+
+    def get(self, names: Sequence[str] = STATE_NAMES) -> np.ndarray:
+        return np.array(self.fmu.getReal(self.vrs(names)))
+
+    def step(self, u: Sequence[float], h: float) -> None:
+        """Set the seven inputs (tau1..tau4, fx, fy, fw) and advance one communication step."""
+        self.fmu.setReal(self.vrs(INPUT_NAMES), [float(x) for x in u])
+        self.fmu.doStep(self.time, h)
+        self.time += h
+
+    def run(self, u: np.ndarray, h: float, names: Sequence[str] = STATE_NAMES) -> np.ndarray:
+        """Step through the rows of u (N, 7); returns the outputs at the N+1 points."""
+        out = [self.get(names)]
+        for row in u:
+            self.step(row, h)
+            out.append(self.get(names))
+        return np.array(out)
+
+    def errors(self) -> list[str]:
+        return [m for status, _cat, m in self.messages if status >= 3]
+
+    def free(self) -> None:
+        if not self.freed:
+            self.fmu.freeInstance()
+            self.freed = True
+
+
+@pytest.fixture
+def make_plant(fmu_info: FmuInfo) -> Iterator[Callable[..., Plant]]:
+    """Factory of Plant instances; every instance is freed at teardown."""
+    plants: list[Plant] = []
+
+    def make(name: str = "plant", kind: str = "cs", logging_on: bool = False) -> Plant:
+        p = Plant(fmu_info, name, kind, logging_on)
+        plants.append(p)
+        return p
+
+    yield make
+    for p in plants:
+        p.free()
+
+
+def _excitation(n: int, h: float, seed: int = 0) -> np.ndarray:
+    """Time-varying inputs (n, 7): sinusoidal torques within 2 N m and small disturbances."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * h
+    ph = rng.uniform(0, 2 * np.pi, 7)
+    tau = [1.4 * np.sin(0.7 * (i + 1) * t + ph[i]) + 0.5 * np.cos(2.3 * t + i) for i in range(4)]
+    f = [0.05 * np.sin(0.3 * t + ph[4]), 0.04 * np.cos(0.5 * t + ph[5]),
+         0.02 * np.sin(0.9 * t + ph[6])]
+    return np.column_stack(tau + f)
+
+
+@pytest.fixture(scope="session")
+def excitation() -> Callable[..., np.ndarray]:
+    """``excitation(n, h, seed=0)`` -> (n, 7) inputs: torques within 2 N m, disturbances."""
+    return _excitation

@@ -1,0 +1,136 @@
+"""The compiled FMU against the numpy reference (plant_fmu/reference.py, DESIGN.md section 2).
+
+Co-Simulation: RK4 with sub-steps of h_max inside doStep. The default h_max = 1 ms is not
+accurate to 1e-6 m when wheels reverse: the smooth Coulomb friction tanh(w / w_eps) with
+w_eps = 0.01 rad/s has a slope fc / w_eps that puts the fast friction modes at about
+-600 and -1350 1/s, i.e. h*lambda ~ -1.35 (stable for RK4, but ~10 % wrong per step while a
+wheel is near zero speed). Measured pose error after 20 s against the reference: h_max =
+1 ms: 4e-5 to 5e-4 m depending on the excitation; 0.25 ms: ~4e-6 m; 0.1 ms: ~4e-8 m. The
+equality tests therefore use h_max = 0.1 ms; the default is checked against a looser bound.
+"""
+
+from __future__ import annotations
+
+from ctypes import c_double
+
+import numpy as np
+import pytest
+from fmpy import simulate_fmu
+
+from plant_fmu.reference import RobotParams, simulate, state_derivative
+
+T = 0.1
+DURATION = 20.0
+STATE_NAMES = ("x", "y", "phi", "vx", "vy", "vphi", "theta1", "theta2", "theta3", "theta4")
+STATE0 = np.array([0.5, -0.2, 0.3, 0.4, -0.3, 0.6, 0.0, 0.0, 0.0, 0.0])
+START = dict(zip(["x0", "y0", "phi0", "vx0", "vy0", "vphi0"], STATE0[:6], strict=True))
+
+
+def _params(variant: int) -> RobotParams:
+    return RobotParams(model_variant=variant)
+
+
+def _reference(p: RobotParams, u: np.ndarray) -> np.ndarray:
+    times = np.arange(len(u) + 1) * T
+    return simulate(p, times, u[:, :4], u[:, 4:], STATE0)
+
+
+def _cs(make_plant, p: RobotParams, u: np.ndarray, h_max: float | None) -> np.ndarray:
+    plant = make_plant()
+    params = {**p.fmu_start_values(), **START}
+    if h_max is not None:
+        params["h_max"] = h_max
+    plant.initialize(params)
+    return plant.run(u, T)
+
+
+@pytest.fixture(scope="module")
+def inputs(excitation) -> np.ndarray:
+    return excitation(int(round(DURATION / T)), T, seed=1)
+
+
+@pytest.fixture(scope="module")
+def references(inputs: np.ndarray) -> dict[int, np.ndarray]:
+    return {variant: _reference(_params(variant), inputs) for variant in (0, 1)}
+
+
+@pytest.mark.parametrize("variant", [0, 1])
+def test_cs_matches_reference(make_plant, inputs, references, variant: int) -> None:
+    """20 s of time-varying torques and disturbances: pose within 1e-6 m / 1e-6 rad."""
+    states = _cs(make_plant, _params(variant), inputs, h_max=1e-4)
+    ref = references[variant]
+    assert np.ptp(ref[:, 0]) > 0.5 and np.ptp(ref[:, 2]) > 0.5  # it really moves and turns
+    # the wheels reverse several times: the friction nonlinearity is exercised
+    w = np.diff(ref[:, 6:], axis=0)
+    assert (np.diff(np.sign(w), axis=0) != 0).sum() >= 8
+    err = np.abs(states - ref).max(axis=0)
+    assert err[:3].max() <= 1e-6, err
+    assert err[3:6].max() <= 1e-6, err
+    assert err[6:].max() <= 1e-5, err
+
+
+@pytest.mark.parametrize("variant", [0, 1])
+def test_cs_default_h_max_error_is_bounded(make_plant, inputs, references, variant: int) -> None:
+    """Default h_max = 1 ms: 4e-5 m (this excitation) after 20 s of reversing torques."""
+    states = _cs(make_plant, _params(variant), inputs, h_max=None)
+    err = np.abs(states - references[variant]).max(axis=0)
+    assert err[:2].max() <= 2e-3 and err[2] <= 5e-4, err
+
+
+def test_me_matches_cs_and_reference(fmu_path, make_plant, inputs, references) -> None:
+    """Model Exchange through fmpy's CVode (rtol 1e-10) against CS and the reference.
+
+    The inputs are the same piecewise-constant signals: each value is given at both ends of
+    its interval, so fmpy sees duplicated time points, stops CVode there as time events and
+    holds the input constant in between (linear interpolation of two equal values).
+    """
+    names = ["tau1", "tau2", "tau3", "tau4", "fx", "fy", "fw"]
+    times = np.arange(len(inputs) + 1) * T
+    rows = []
+    for k, u in enumerate(inputs):
+        rows += [(times[k], *u), (times[k + 1], *u)]
+    signal = np.array(rows, dtype=[("time", float)] + [(n, float) for n in names])
+    p = _params(0)
+    result = simulate_fmu(
+        str(fmu_path), fmi_type="ModelExchange", solver="CVode", relative_tolerance=1e-10,
+        start_values={**p.fmu_start_values(), **START},
+        input=signal, stop_time=times[-1], output_interval=T,
+        output=list(STATE_NAMES),
+    )
+    # events are recorded twice (before/after); states are continuous, keep one per time
+    t, first = np.unique(np.round(result["time"], 9), return_index=True)
+    assert np.allclose(t, times)
+    me = np.column_stack([result[n][first] for n in result.dtype.names[1:]])
+    cs = _cs(make_plant, p, inputs, h_max=1e-4)
+    for other in (cs, references[0]):
+        err = np.abs(me - other).max(axis=0)
+        assert err[:3].max() <= 1e-6, err
+        assert err[3:6].max() <= 1e-6, err
+
+
+@pytest.mark.parametrize("variant", [0, 1])
+def test_derivatives_and_wheel_speeds_match_reference(make_plant, variant: int) -> None:
+    """ME fmi2GetDerivatives and the w1..w4 outputs equal reference.state_derivative, eq. (11)."""
+    p = _params(variant)
+    plant = make_plant(kind="me")
+    plant.initialize(p.fmu_start_values())
+    plant.fmu.enterContinuousTimeMode()
+    rng = np.random.default_rng(variant)
+    nx = 10
+    x_c, dx_c = (c_double * nx)(), (c_double * nx)()
+    for _ in range(50):
+        state = rng.normal(size=nx) * [3, 3, 4, 1, 1, 2, 10, 10, 10, 10]
+        u = rng.uniform(-2, 2, 7) * [1, 1, 1, 1, 0.1, 0.1, 0.1]
+        # include speeds inside the friction's smooth zone
+        if rng.random() < 0.3:
+            state[3:6] *= 1e-3
+        x_c[:] = state
+        plant.fmu.setContinuousStates(x_c, nx)
+        plant.fmu.setReal(plant.vrs(plant.INPUT_NAMES), list(u))
+        plant.fmu.getDerivatives(dx_c, nx)
+        expected = state_derivative(state, u[:4], u[4:], p)
+        np.testing.assert_allclose(np.array(dx_c), expected, rtol=1e-12, atol=1e-12)
+        der = plant.get([f"der({n})" for n in plant.STATE_NAMES])
+        np.testing.assert_allclose(der, expected, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(plant.get(["w1", "w2", "w3", "w4"]), expected[6:],
+                                   rtol=1e-12, atol=1e-12)
