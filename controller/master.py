@@ -16,20 +16,15 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from fmpy import extract, read_model_description
-from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
 from tqdm import tqdm
 
 from controller.compose import Measurement, build_controller
 from controller.metrics import compute_metrics
 from mwmr.files import write_json_atomic
 from plant_fmu.build import fmu_path
+from plant_fmu.instance import PlantError, PlantInstance
 from plant_fmu.reference import RobotParams
 
-INPUTS = ["tau1", "tau2", "tau3", "tau4", "fx", "fy", "fw"]
-OUTPUTS = ["x", "y", "phi", "vx", "vy", "vphi", "w1", "w2", "w3", "w4",
-           "theta1", "theta2", "theta3", "theta4"]
 LOG_COLUMNS = [
     "time", "x", "y", "phi", "vx", "vy", "vphi", "x_ref", "y_ref", "phi_ref",
     "tau1", "tau2", "tau3", "tau4", "w1", "w2", "w3", "w4",
@@ -77,23 +72,6 @@ class Sensors:
         return Measurement(pose=pose, theta=theta, wheel_speed=speed, wheel_speed_avg=avg)
 
 
-def _open_fmu(fmu: Path, start_values: dict[str, float], instance: str) -> tuple:
-    md = read_model_description(str(fmu))
-    unzipdir = extract(str(fmu))
-    refs = {v.name: v.valueReference for v in md.modelVariables}
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance)
-    slave.instantiate()
-    slave.setupExperiment(startTime=0.0)
-    slave.enterInitializationMode()
-    reals = {k: v for k, v in start_values.items() if k != "model_variant"}
-    slave.setReal([refs[k] for k in reals], list(reals.values()))
-    if "model_variant" in start_values:
-        slave.setInteger([refs["model_variant"]], [int(start_values["model_variant"])])
-    slave.exitInitializationMode()
-    return slave, refs, unzipdir
-
-
 def run_scenario(
     scenario,
     controller: str,
@@ -119,9 +97,10 @@ def run_scenario(
     keep = out_dir is not None
     out = Path(out_dir) if keep else Path(tempfile.mkdtemp(prefix="mwmr-run-"))
     out.mkdir(parents=True, exist_ok=True)
-    slave, refs, unzipdir = _open_fmu(fmu or fmu_path(), plant_values, controller)
-    in_refs = [refs[n] for n in INPUTS]
-    out_refs = [refs[n] for n in OUTPUTS]
+    try:
+        plant = PlantInstance(fmu or fmu_path(), plant_values, name=controller)
+    except PlantError as exc:
+        raise RunError(f"FMU initialization failed: {exc}") from None
     times = np.arange(steps) * sim.step
     disturbance = scenario.disturbance.evaluate(times)
     pose_ref = np.column_stack([ref.x(times), ref.y(times), ref.phi(times)])
@@ -134,7 +113,7 @@ def run_scenario(
             writer.writerow(LOG_COLUMNS)
             for k in tqdm(range(steps), desc=f"{controller}", unit="step", delay=2.0,
                           disable=not progress, leave=False):
-                outputs = np.array(slave.getReal(out_refs))
+                outputs = np.array(plant.outputs())
                 meas = sensors.measure(outputs)
                 c0 = time.process_time()
                 if k == 0:
@@ -149,19 +128,12 @@ def run_scenario(
                 ])
                 fh.flush()
                 try:
-                    slave.setReal(in_refs, [*res.tau, *disturbance[k]])
-                    slave.doStep(currentCommunicationPoint=times[k],
-                                 communicationStepSize=sim.step)
-                except FMICallException as exc:
+                    plant.step([*res.tau, *disturbance[k]], times[k], sim.step)
+                except PlantError as exc:
                     failure = f"FMU error at t = {times[k]:g} s: {exc}"
                     break
     finally:
-        try:
-            slave.terminate()
-        except FMICallException:
-            pass
-        slave.freeInstance()
-        shutil.rmtree(unzipdir, ignore_errors=True)
+        plant.close()
     log = pd.read_csv(out / "log.csv")
     if failure is not None:
         raise RunError(f"{failure}; log up to that step in {out / 'log.csv'}")

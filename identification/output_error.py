@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.sparse import csr_matrix
 
 from identification.data import IdentData
 from identification.derivatives import noise_std, sg, sg_window
@@ -57,13 +58,13 @@ SEGMENT_S = 2.0
 """Target segment length [s]."""
 H_MAX = 1e-3
 """Largest RK4 substep [s] (the FMU's default ``h_max``)."""
-RK4_STABLE = 2.0
+RK4_STABLE = 2.5
 """Largest ``h * lambda`` used (RK4 is stable on the real axis up to 2.78)."""
 CHANNELS = ("theta1", "theta2", "theta3", "theta4", "x", "y", "phi")
 
 
 def substeps(dt: float, values: Mapping[str, float], geometry: RobotParams,
-             h_max: float = H_MAX, margin: float = 2.0) -> int:
+             h_max: float = H_MAX, margin: float = 1.25) -> int:
     """RK4 substeps per log step: ``h <= h_max`` and ``h lambda <= RK4_STABLE``.
 
     lambda bounds the fastest friction mode near ``w = 0``, where the smooth sign has slope
@@ -189,7 +190,7 @@ class _Problem:
         self.pose = np.transpose(data.pose[idx], (1, 2, 0))                       # (L, 3, S)
         self.f0_r = wheel_matrix(0.0, geometry.a) / geometry.r
         self.inv_sigma = np.ones(len(CHANNELS))
-        self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._cache: tuple[np.ndarray, np.ndarray, csr_matrix] | None = None
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         values = self.base.copy()
@@ -219,8 +220,8 @@ class _Problem:
         hu = 1e-7 * np.maximum(np.abs(u0), self.u_scale[:, None])
         return hp, hu
 
-    def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Weighted residual vector and Jacobian at z (one batched simulation)."""
+    def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, csr_matrix]:
+        """Weighted residual vector and sparse Jacobian at z (one batched simulation)."""
         if self._cache is not None and np.array_equal(self._cache[0], z):
             return self._cache[1], self._cache[2]
         values, u0 = self.split(z)
@@ -236,21 +237,28 @@ class _Problem:
         e = self.raw_residuals(states) * self.inv_sigma                    # (B, S, L, 7)
         r0 = e[0].reshape(-1)
         n_rows = r0.size
-        jac = np.zeros((n_rows, self.n_p + 3 * self.S))
+        dense = np.empty((n_rows, self.n_p))
         for i in range(self.n_p):
-            jac[:, i] = (e[1 + i].reshape(-1) - r0) / hp[i]
+            dense[:, i] = (e[1 + i].reshape(-1) - r0) / hp[i]
+        # u0 of segment s moves only the rows of segment s: one perturbation per component
+        # serves all segments at once (block-sparse columns)
         block = self.L * len(CHANNELS)
-        for c in range(3):
-            d = (e[1 + self.n_p + c] - e[0]).reshape(self.S, block) / hu[c][:, None]
-            for s in range(self.S):
-                jac[s * block:(s + 1) * block, self.n_p + 3 * s + c] = d[s]
+        blocks = np.stack([(e[1 + self.n_p + c] - e[0]).reshape(self.S, block)
+                           / hu[c][:, None] for c in range(3)], axis=-1)     # (S, block, 3)
+        rows = np.arange(n_rows)
+        cols_u = (self.n_p + 3 * np.repeat(np.arange(self.S), block))[:, None] + np.arange(3)
+        data = np.concatenate([dense, blocks.reshape(n_rows, 3)], axis=1).reshape(-1)
+        cols = np.concatenate([np.broadcast_to(np.arange(self.n_p), (n_rows, self.n_p)),
+                               cols_u], axis=1).reshape(-1)
+        jac = csr_matrix((data, (np.repeat(rows, self.n_p + 3), cols)),
+                         shape=(n_rows, self.n_p + 3 * self.S))
         self._cache = (z.copy(), r0, jac)
         return r0, jac
 
     def fun(self, z: np.ndarray) -> np.ndarray:
         return self.evaluate(z)[0]
 
-    def jac(self, z: np.ndarray) -> np.ndarray:
+    def jac(self, z: np.ndarray) -> csr_matrix:
         return self.evaluate(z)[1]
 
 
@@ -300,7 +308,7 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
     n_free = jac.shape[1] + n_seg * len(CHANNELS)           # + the projected offsets
     dof = max(r.size - n_free, 1)
     s2 = float(r @ r) / dof
-    jtj_inv = np.linalg.pinv(jac.T @ jac)
+    jtj_inv = np.linalg.pinv((jac.T @ jac).toarray())
     cov_p = s2 * jtj_inv[: prob.n_p, : prob.n_p]
     values, _ = prob.split(z)
     cov = np.zeros((8, 8))

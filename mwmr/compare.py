@@ -48,7 +48,7 @@ def format_table1(table: pd.DataFrame) -> str:
     for name, r in table.iterrows():
         imp = "-" if name == "mpc" or pd.isna(r.improvement_pct) else f"{r.improvement_pct:.1f}%"
         vs = "" if pd.isna(r.improvement_vs_base_pct) else f"({r.improvement_vs_base_pct:.1f}%)"
-        lines.append(f"{name:<12}{r.triggers:>9d}{imp:>9}{vs:>10}{r.iae_x:>8.3f}{r.iae_y:>8.3f}"
+        lines.append(f"{name:<12}{int(r.triggers):>9d}{imp:>9}{vs:>10}{r.iae_x:>8.3f}{r.iae_y:>8.3f}"
                      f"{r.iae_phi:>8.3f}{r.ise_x:>8.4f}{r.ise_y:>8.4f}")
     return "\n".join(lines)
 

@@ -381,7 +381,7 @@ class TriggerConfig:
 
     epsilon: float = _fld(0.05, _Real(gt=0), "HETMPC condition (C): ||e||_p > epsilon")
     sigma: float = _fld(0.005, _Real(gt=0), "HETMPC condition (F): ||e(s)-e(s-T)||_p > sigma")
-    etmpc_epsilon: float = _fld(0.02, _Real(gt=0), "ETMPC: ||x - x*|| > etmpc_epsilon")
+    etmpc_epsilon: float = _fld(0.01, _Real(gt=0), "ETMPC: ||x - x*|| > etmpc_epsilon")
     norm: int | str = _fld(2, _Norm(), 'norm p: 1, 2 or "inf"')
     states: str = _fld("pose", _Choice("pose", "full"), "error over the pose or the full state")
 

@@ -9,23 +9,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import calloc, extract, free, read_model_description
-from fmpy.fmi2 import (
-    FMU2Model,
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Model, FMU2Slave
 from fmpy.model_description import ModelDescription
 
 from plant_fmu.build import build_fmu
+from plant_fmu.instance import INPUTS as INPUT_NAMES
+from plant_fmu.instance import OUTPUTS as OUTPUT_NAMES
+from plant_fmu.instance import recording_callbacks
 
 STATE_NAMES = ("x", "y", "phi", "vx", "vy", "vphi", "theta1", "theta2", "theta3", "theta4")
-INPUT_NAMES = ("tau1", "tau2", "tau3", "tau4", "fx", "fy", "fw")
-OUTPUT_NAMES = ("x", "y", "phi", "vx", "vy", "vphi", "w1", "w2", "w3", "w4",
-                "theta1", "theta2", "theta3", "theta4")
 
 
 @pytest.fixture(scope="session")
@@ -61,16 +54,8 @@ class Plant:
         self.info = info
         self.messages: list[tuple[int, str, str]] = []
 
-        def logger(_env, _name, status, category, message) -> None:
-            text = message.decode("utf-8", "replace").replace("%%", "%")
-            self.messages.append((status, category.decode(), text))
-
         # keep the ctypes callbacks alive as long as the instance
-        self._logger = fmi2CallbackLoggerTYPE(logger)
-        self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = self._logger
-        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.callbacks = recording_callbacks(self.messages)
         cls = FMU2Slave if kind == "cs" else FMU2Model
         self.fmu = cls(guid=info.md.guid, unzipDirectory=info.unzip_dir,
                        modelIdentifier="MWMR", instanceName=name)

@@ -132,7 +132,7 @@ def test_all_defaults(tmp_path):
     assert (c.discretization, c.solver) == ("zoh", "CLARABEL")
     tr = sc.trigger
     assert (tr.epsilon, tr.sigma, tr.etmpc_epsilon, tr.norm, tr.states) == (
-        0.05, 0.005, 0.02, 2, "pose"
+        0.05, 0.005, 0.01, 2, "pose"
     )  # fmt: skip
     assert tr.norm_ord == 2.0
     o = sc.observer

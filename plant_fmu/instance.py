@@ -1,0 +1,107 @@
+"""One Co-Simulation instance of the plant FMU through FMPy, keeping the FMU's log messages."""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+INPUTS = ("tau1", "tau2", "tau3", "tau4", "fx", "fy", "fw")
+OUTPUTS = ("x", "y", "phi", "vx", "vy", "vphi", "w1", "w2", "w3", "w4",
+           "theta1", "theta2", "theta3", "theta4")
+STATUS_ERROR = 3
+
+
+def recording_callbacks(messages: list[tuple[int, str, str]]) -> fmi2CallbackFunctions:
+    """FMI callbacks whose logger appends ``(status, category, message)`` to ``messages``.
+
+    Keep the returned object alive as long as the instance that uses it.
+    """
+
+    def logger(_env, _name, status, category, message) -> None:
+        text = message.decode("utf-8", "replace").replace("%%", "%")
+        messages.append((status, category.decode(), text))
+
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    return callbacks
+
+
+class PlantError(RuntimeError):
+    """An FMI call returned an error; the message carries what the FMU logged."""
+
+
+class PlantInstance:
+    """The plant FMU as a Co-Simulation slave: set parameters, step, read outputs.
+
+    start_values: FMU parameter name -> value (``model_variant`` set as an Integer).
+    """
+
+    def __init__(self, fmu: Path, start_values: dict[str, float], name: str = "plant") -> None:
+        md = read_model_description(str(fmu))
+        self._unzipdir = extract(str(fmu))
+        self.refs = {v.name: v.valueReference for v in md.modelVariables}
+        self.messages: list[tuple[int, str, str]] = []
+        self._callbacks = recording_callbacks(self.messages)
+        self._in = [self.refs[n] for n in INPUTS]
+        self._out = [self.refs[n] for n in OUTPUTS]
+        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
+                               modelIdentifier=md.coSimulation.modelIdentifier,
+                               instanceName=name)
+        self.slave.instantiate(callbacks=self._callbacks)
+        self._instantiated = True
+        try:
+            self._call(self._initialize, start_values)
+        except PlantError:
+            self.close()
+            raise
+
+    def _initialize(self, start_values: dict[str, float]) -> None:
+        self.slave.setupExperiment(startTime=0.0)
+        self.slave.enterInitializationMode()
+        reals = {k: float(v) for k, v in start_values.items() if k != "model_variant"}
+        self.slave.setReal([self.refs[k] for k in reals], list(reals.values()))
+        if "model_variant" in start_values:
+            self.slave.setInteger([self.refs["model_variant"]],
+                                  [int(start_values["model_variant"])])
+        self.slave.exitInitializationMode()
+
+    def _call(self, fn, *args) -> None:
+        try:
+            fn(*args)
+        except FMICallException as exc:
+            logged = "; ".join(m for s, _c, m in self.messages if s >= STATUS_ERROR)
+            raise PlantError(logged or str(exc)) from None
+
+    def outputs(self) -> list[float]:
+        """The outputs in OUTPUTS order."""
+        return self.slave.getReal(self._out)
+
+    def step(self, inputs: Sequence[float], t: float, h: float) -> None:
+        """Set the inputs (INPUTS order) and advance from ``t`` by ``h``."""
+        self._call(self.slave.setReal, self._in, list(inputs))
+        self._call(lambda: self.slave.doStep(currentCommunicationPoint=t,
+                                             communicationStepSize=h))
+
+    def close(self) -> None:
+        """Terminate and free the instance and remove its extracted files."""
+        if self._instantiated:
+            try:
+                self.slave.terminate()
+            except FMICallException:
+                pass
+            self.slave.freeInstance()
+            self._instantiated = False
+        shutil.rmtree(self._unzipdir, ignore_errors=True)
