@@ -47,7 +47,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import csr_matrix
 
 from identification.data import IdentData
 from identification.derivatives import noise_std, sg, sg_window
@@ -174,10 +173,20 @@ class OEResult:
 
 
 class _Problem:
-    """Residuals and batched finite-difference Jacobian of the segmented output error."""
+    """Segmented output error with the segments' initial velocities projected out.
+
+    The least-squares variables are the fitted physical parameters only. For each call the
+    initial body velocities ``u0`` of the segments (3 per segment, independent) take one
+    Gauss-Newton step from their previous value, and the residual and Jacobian returned are
+    those of the variable-projection problem: ``(I - P_u) r`` and ``(I - P_u) J_theta``
+    (Kaufman), with ``P_u`` the projector on the columns of ``J_u`` of each segment. So
+    ``least_squares`` works on a (rows x 8) Jacobian, and ``(J^T J)^-1`` of the projected
+    Jacobian is the covariance of theta marginalized over the ``u0``.
+    """
 
     def __init__(self, data: IdentData, geometry: RobotParams, base: np.ndarray,
-                 fitted: np.ndarray, seg_len: int, n_seg: int, n_sub: int) -> None:
+                 fitted: np.ndarray, seg_len: int, n_seg: int, n_sub: int,
+                 u0: np.ndarray, phys_scale: np.ndarray, inv_sigma: np.ndarray) -> None:
         self.sim = BodySimulator(geometry)
         self.base = base.copy()
         self.fitted = np.flatnonzero(fitted)
@@ -189,13 +198,19 @@ class _Problem:
         self.theta = np.transpose(data.theta[idx], (1, 2, 0))                     # (L, 4, S)
         self.pose = np.transpose(data.pose[idx], (1, 2, 0))                       # (L, 3, S)
         self.f0_r = wheel_matrix(0.0, geometry.a) / geometry.r
-        self.inv_sigma = np.ones(len(CHANNELS))
-        self._cache: tuple[np.ndarray, np.ndarray, csr_matrix] | None = None
+        self.u0 = np.array(u0, dtype=float).T.copy()                              # (3, S)
+        self.u_scale = np.maximum(np.sqrt(np.mean(self.u0**2, axis=1)), 1e-3)
+        self.phys_scale = phys_scale
+        self.inv_sigma = inv_sigma
+        self.last_step = np.inf
+        self.n_eval = 0
+        self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
-    def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def values(self, z: np.ndarray) -> np.ndarray:
+        """All 8 parameters for the fitted ones ``z``."""
         values = self.base.copy()
-        values[self.fitted] = z[: self.n_p]
-        return values, z[self.n_p:].reshape(self.S, 3).T          # u0: (3, S)
+        values[self.fitted] = z
+        return values
 
     def raw_residuals(self, states: np.ndarray) -> np.ndarray:
         """Unweighted residuals (B, S, L, 7) from states (L, 8, B, S)."""
@@ -215,17 +230,21 @@ class _Problem:
         e = np.concatenate([e_th, ex[:, None], ey[:, None], e_phi[:, None]], axis=1)
         return np.transpose(e, (2, 3, 0, 1))                               # (B, S, L, 7)
 
-    def _steps(self, values: np.ndarray, u0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        hp = 1e-7 * np.maximum(np.abs(values[self.fitted]), self.phys_scale)
-        hu = 1e-7 * np.maximum(np.abs(u0), self.u_scale[:, None])
-        return hp, hu
+    def simulate(self, values: np.ndarray, u0: np.ndarray) -> np.ndarray:
+        """Raw residuals (S, L, 7) of one parameter set."""
+        states = self.sim.simulate(values[None], u0[:, None, :], self.tau, self.dt,
+                                   self.n_sub)
+        return self.raw_residuals(states)[0]
 
-    def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, csr_matrix]:
-        """Weighted residual vector and sparse Jacobian at z (one batched simulation)."""
+    def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Projected weighted residuals and Jacobian at z (one batched simulation)."""
         if self._cache is not None and np.array_equal(self._cache[0], z):
             return self._cache[1], self._cache[2]
-        values, u0 = self.split(z)
-        hp, hu = self._steps(values, u0)
+        self.n_eval += 1
+        values = self.values(z)
+        u0 = self.u0
+        hp = 1e-7 * np.maximum(np.abs(values[self.fitted]), self.phys_scale)
+        hu = 1e-7 * np.maximum(np.abs(u0), self.u_scale[:, None])          # (3, S)
         nb = 1 + self.n_p + 3
         batch = np.repeat(values[None], nb, axis=0)
         for i, j in enumerate(self.fitted):
@@ -234,39 +253,43 @@ class _Problem:
         for c in range(3):
             u0b[c, 1 + self.n_p + c] += hu[c]
         states = self.sim.simulate(batch, u0b, self.tau, self.dt, self.n_sub)
-        e = self.raw_residuals(states) * self.inv_sigma                    # (B, S, L, 7)
-        r0 = e[0].reshape(-1)
-        n_rows = r0.size
-        dense = np.empty((n_rows, self.n_p))
-        for i in range(self.n_p):
-            dense[:, i] = (e[1 + i].reshape(-1) - r0) / hp[i]
-        # u0 of segment s moves only the rows of segment s: one perturbation per component
-        # serves all segments at once (block-sparse columns)
-        block = self.L * len(CHANNELS)
-        blocks = np.stack([(e[1 + self.n_p + c] - e[0]).reshape(self.S, block)
-                           / hu[c][:, None] for c in range(3)], axis=-1)     # (S, block, 3)
-        rows = np.arange(n_rows)
-        cols_u = (self.n_p + 3 * np.repeat(np.arange(self.S), block))[:, None] + np.arange(3)
-        data = np.concatenate([dense, blocks.reshape(n_rows, 3)], axis=1).reshape(-1)
-        cols = np.concatenate([np.broadcast_to(np.arange(self.n_p), (n_rows, self.n_p)),
-                               cols_u], axis=1).reshape(-1)
-        jac = csr_matrix((data, (np.repeat(rows, self.n_p + 3), cols)),
-                         shape=(n_rows, self.n_p + 3 * self.S))
-        self._cache = (z.copy(), r0, jac)
-        return r0, jac
+        e = (self.raw_residuals(states) * self.inv_sigma).reshape(nb, self.S, -1)
+        r0 = e[0]                                                          # (S, rows)
+        jp = np.stack([(e[1 + i] - r0) / hp[i] for i in range(self.n_p)], axis=-1)
+        ju = np.stack([(e[1 + self.n_p + c] - r0) / hu[c][:, None] for c in range(3)],
+                      axis=-1)                                             # (S, rows, 3)
+        q, rr = np.linalg.qr(ju)                                           # per segment
+        qt_r = np.einsum("srk,sr->sk", q, r0)
+        step = -np.linalg.solve(rr, qt_r[..., None])[..., 0]               # (S, 3)
+        r_proj = r0 - np.einsum("srk,sk->sr", q, qt_r)
+        j_proj = jp - np.einsum("srk,skp->srp", q, np.einsum("srk,srp->skp", q, jp))
+        self.last_step = float(np.max(np.abs(step.T) / self.u_scale[:, None]))
+        self.u0 = u0 + step.T
+        out = (r_proj.reshape(-1), j_proj.reshape(-1, self.n_p))
+        self._cache = (z.copy(), *out)
+        return out
 
     def fun(self, z: np.ndarray) -> np.ndarray:
         return self.evaluate(z)[0]
 
-    def jac(self, z: np.ndarray) -> csr_matrix:
+    def jac(self, z: np.ndarray) -> np.ndarray:
         return self.evaluate(z)[1]
+
+    def settle(self, z: np.ndarray, tol: float = 1e-7, max_iter: int = 4) -> None:
+        """Gauss-Newton steps on the u0 alone at fixed z until they stop moving."""
+        for _ in range(max_iter):
+            self._cache = None
+            self.evaluate(z)
+            if self.last_step < tol:
+                break
+        self._cache = None
 
 
 def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str, float],
                      fitted: Sequence[str], *, segment_s: float = SEGMENT_S,
-                     h_max: float = H_MAX, max_nfev: int = 40) -> OEResult:
+                     h_max: float = H_MAX, max_nfev: int = 30) -> OEResult:
     """Refine ``start`` (all 8 parameters by name) by output error; fit the names in
-    ``fitted``, hold the others. See the module docstring for the method."""
+    ``fitted``, hold the others at their ``start`` value. See the module docstring."""
     t0 = time.perf_counter()
     values0 = np.array([float(start[n]) for n in PARAM_NAMES])
     fit_mask = np.array([n in fitted for n in PARAM_NAMES])
@@ -274,49 +297,46 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
     n_seg = max(1, data.n // seg_len)
     seg_len = data.n // n_seg
     n_sub = substeps(data.dt, dict(zip(PARAM_NAMES, values0, strict=True)), geometry, h_max)
-    prob = _Problem(data, geometry, values0, fit_mask, seg_len, n_seg, n_sub)
     window = sg_window(data.dt)
-    w_sg = sg(data.theta, data.dt, window, 1)
-    u_sg = w_sg @ body_jacobian(geometry.r, geometry.a).T
-    u0 = u_sg[np.arange(n_seg) * seg_len]                                  # (S, 3)
-    prob.phys_scale = np.maximum(np.abs(values0[prob.fitted]),
-                                 np.array([1.0, 0.1, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-2])
-                                 [prob.fitted])
-    prob.u_scale = np.maximum(np.sqrt(np.mean(u_sg**2, axis=0)), 1e-3)
+    u_sg = sg(data.theta, data.dt, window, 1) @ body_jacobian(geometry.r, geometry.a).T
+    typical = np.array([1.0, 0.1, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-2])
+    phys_scale = np.maximum(np.abs(values0), typical)[fit_mask]
     noise = np.concatenate([noise_std(data.theta, window), noise_std(data.pose, window)])
-    prob.inv_sigma = 1.0 / np.maximum(noise, 1e-9)
-    z = np.concatenate([values0[prob.fitted], u0.reshape(-1)])
-    lb = np.concatenate([np.zeros(prob.n_p), np.full(3 * n_seg, -np.inf)])
-    ub = np.full(z.size, np.inf)
-    x_scale = np.concatenate([prob.phys_scale, np.tile(prob.u_scale, n_seg)])
-    nfev = 0
+    prob = _Problem(data, geometry, values0, fit_mask, seg_len, n_seg, n_sub,
+                    u0=u_sg[np.arange(n_seg) * seg_len], phys_scale=phys_scale,
+                    inv_sigma=1.0 / np.maximum(noise, 1e-9))
+    z = values0[fit_mask]
     sol = None
-    for _pass in range(2):
-        sol = least_squares(prob.fun, z, jac=prob.jac, bounds=(lb, ub), x_scale=x_scale,
-                            method="trf", ftol=1e-10, xtol=1e-10, gtol=1e-10,
-                            max_nfev=max_nfev)
-        nfev += sol.nfev
+    sigma = noise
+    for _pass in range(3):
+        prob.settle(z)
+        sol = least_squares(prob.fun, z, jac=prob.jac, bounds=(0.0, np.inf),
+                            x_scale=phys_scale, method="trf", ftol=1e-9, xtol=1e-9,
+                            gtol=1e-9, max_nfev=max_nfev)
         z = sol.x
-        values, u0m = prob.split(z)
-        states = prob.sim.simulate(values[None], u0m[:, None, :], prob.tau, prob.dt, n_sub)
-        raw = prob.raw_residuals(states)[0]                                # (S, L, 7)
+        prob.settle(z)
+        raw = prob.simulate(prob.values(z), prob.u0)                          # (S, L, 7)
         rms = np.sqrt(np.mean(raw**2, axis=(0, 1)))
         rms[4:6] = np.sqrt(np.mean(rms[4:6] ** 2))                          # x, y alike
-        prob.inv_sigma = 1.0 / np.maximum(rms, 1e-12)
+        rms = np.maximum(rms, 1e-12)
+        change = float(np.max(np.abs(np.log(rms / sigma))))
+        sigma = rms
+        prob.inv_sigma = 1.0 / rms
         prob._cache = None
+        if change < np.log(1.5):        # weights were right to within 50 %: done
+            break
     r, jac = prob.evaluate(z)
-    n_free = jac.shape[1] + n_seg * len(CHANNELS)           # + the projected offsets
-    dof = max(r.size - n_free, 1)
+    n_eff = prob.n_p + n_seg * (3 + len(CHANNELS))        # theta, u0, projected offsets
+    dof = max(r.size - n_eff, 1)
     s2 = float(r @ r) / dof
-    jtj_inv = np.linalg.pinv((jac.T @ jac).toarray())
-    cov_p = s2 * jtj_inv[: prob.n_p, : prob.n_p]
-    values, _ = prob.split(z)
+    cov_p = s2 * np.linalg.pinv(jac.T @ jac)
+    values = prob.values(z)
     cov = np.zeros((8, 8))
     cov[np.ix_(prob.fitted, prob.fitted)] = cov_p
     half = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
     return OEResult(values=values, cov=cov,
                     ci95=np.column_stack([values - half, values + half]),
-                    fitted=fit_mask, sigma=dict(zip(CHANNELS, map(float, rms), strict=True)),
-                    cost=float(sol.cost), n_segments=n_seg, segment_samples=seg_len,
-                    n_substeps=n_sub, nfev=nfev, success=bool(sol.success),
+                    fitted=fit_mask, sigma=dict(zip(CHANNELS, map(float, sigma), strict=True)),
+                    cost=float(0.5 * r @ r), n_segments=n_seg, segment_samples=seg_len,
+                    n_substeps=n_sub, nfev=prob.n_eval, success=bool(sol.success),
                     message=str(sol.message), wall_s=time.perf_counter() - t0)

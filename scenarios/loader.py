@@ -180,13 +180,17 @@ class _Norm(_Spec):
         raise _bad(where, self.expected, value)
 
 
-class _Str(_Spec):
-    expected = "a non-empty string"
+class _Solver(_Spec):
+    """A QP solver CVXPY has installed (names upper-cased)."""
 
     def convert(self, value: Any, where: str) -> str:
-        if not isinstance(value, str) or not value.strip():
-            raise _bad(where, self.expected, value)
-        return value.strip().upper()
+        import cvxpy
+
+        installed = cvxpy.installed_solvers()
+        name = value.strip().upper() if isinstance(value, str) else value
+        if name not in installed:
+            raise _bad(where, "a solver CVXPY has installed: " + ", ".join(installed), value)
+        return name
 
 
 class _Vector(_Spec):
@@ -372,7 +376,7 @@ class ControllerConfig:
     vphi_max: float = _fld(3.0, _Real(gt=0), "rad/s, soft bound on |vphi|")
     slack_weight: float = _fld(1e4, _Real(gt=0), "weight of the soft-constraint slack")
     discretization: str = _fld("zoh", _Choice("euler", "zoh"), "euler (eq. 16) or zoh")
-    solver: str = _fld("CLARABEL", _Str(), "CVXPY solver name (upper-cased)")
+    solver: str = _fld("CLARABEL", _Solver(), "CVXPY solver name (upper-cased)")
 
 
 @dataclass(frozen=True)

@@ -134,3 +134,30 @@ def _excitation(n: int, h: float, seed: int = 0) -> np.ndarray:
 def excitation() -> Callable[..., np.ndarray]:
     """``excitation(n, h, seed=0)`` -> (n, 7) inputs: torques within 2 N m, disturbances."""
     return _excitation
+
+
+@pytest.fixture(scope="session")
+def paper_comparison_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``mwmr compare`` of all six controllers on the paper's lemniscate, run once."""
+    from mwmr.compare import compare
+    from scenarios.loader import load_scenario, scenario_path
+
+    out = tmp_path_factory.mktemp("compare")
+    compare(load_scenario(scenario_path("lemniscate")), out, progress=False, workers=2)
+    return out
+
+
+@pytest.fixture(scope="session")
+def paper_comparison(paper_comparison_dir: Path) -> dict:
+    """Controller name -> metrics of the paper comparison (its summary.json)."""
+    import json
+
+    return json.loads((paper_comparison_dir / "summary.json").read_text())["controllers"]
+
+
+@pytest.fixture(scope="session")
+def paper_comparison_logs(paper_comparison_dir: Path, paper_comparison: dict) -> dict:
+    """Controller name -> log DataFrame of the paper comparison."""
+    import pandas as pd
+
+    return {n: pd.read_csv(paper_comparison_dir / n / "log.csv") for n in paper_comparison}
