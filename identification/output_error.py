@@ -275,7 +275,7 @@ class _Problem:
     def jac(self, z: np.ndarray) -> np.ndarray:
         return self.evaluate(z)[1]
 
-    def settle(self, z: np.ndarray, tol: float = 1e-7, max_iter: int = 4) -> None:
+    def settle(self, z: np.ndarray, tol: float = 1e-6, max_iter: int = 5) -> None:
         """Gauss-Newton steps on the u0 alone at fixed z until they stop moving."""
         for _ in range(max_iter):
             self._cache = None
@@ -311,8 +311,8 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
     for _pass in range(3):
         prob.settle(z)
         sol = least_squares(prob.fun, z, jac=prob.jac, bounds=(0.0, np.inf),
-                            x_scale=phys_scale, method="trf", ftol=1e-9, xtol=1e-9,
-                            gtol=1e-9, max_nfev=max_nfev)
+                            x_scale=phys_scale, method="trf", ftol=1e-8, xtol=1e-7,
+                            gtol=1e-8, max_nfev=max_nfev)
         z = sol.x
         prob.settle(z)
         raw = prob.simulate(prob.values(z), prob.u0)                          # (S, L, 7)

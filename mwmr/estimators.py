@@ -37,10 +37,12 @@ SHAPES = {
     "step": {"fx": "0.2*step(t-20)", "fy": "-0.15*step(t-40)", "fw": "0.05*step(t-60)"},
     "fast": {"fx": "0.1*sin(1.0*t)", "fy": "0.1*cos(0.7*t)", "fw": "0.03*sin(1.3*t)"},
 }
-#: SMO gains tuned once for noise: the linearized observer rate K1 K2 lowered from 25 /s to
-#: 2 /s (K2 = 0.4), the switching term K3 dropped; chosen as the rate that minimized the
-#: estimate RMSE at 1 mm pose noise over K1 K2 in {0.5, 1, 2, 5, 10, 25} /s (paper disturbance).
-TUNED_SMO = {"observer.smo_k1": 5.0, "observer.smo_k2": 0.4, "observer.smo_k3": 1e-9}
+#: SMO gains tuned once for noise (bench/tune_smo.py): per component, the linearized rate
+#: K1 K2 with the smallest estimate RMSE at 1 mm / 0.002 rad pose noise on the paper's
+#: lemniscate, over K1 K2 in {0.5, 1, 2, 5, 10, 25} /s: 5 /s for fx, fy and 0.5 /s for fw
+#: (paper: 25 /s). The switching term K3 is switched off (1e-9; the loader wants K3 > 0).
+TUNED_SMO = {"observer.smo_k1": 5.0, "observer.smo_k2": [1.0, 1.0, 0.1],
+             "observer.smo_k3": 1e-9}
 #: estimator row -> (observer kind, scenario overrides)
 ESTIMATORS = {
     "smo": ("smo", {}),
@@ -111,11 +113,13 @@ def estimator_study(scenario, out_dir: Path, progress: bool = True, quick: bool 
                     workers: int | None = None) -> dict:
     """Run the sweep; write ``summary.json``, ``open_loop.csv``, ``closed_loop.csv``, plots.
 
-    quick: 40 s runs and only the noise-free and 5 mm cases of the paper's disturbance.
+    quick: runs of at most 40 s and only the noise-free and 5 mm cases of the paper's
+    disturbance.
     """
     out_dir = Path(out_dir)
-    if quick:
+    if quick and scenario.simulation.duration > 40.0:
         scenario = scenario.with_overrides(**{"simulation.duration": 40.0})
+    if quick:
         cases = [("0mm", "paper"), ("5mm", "paper")]
     else:
         cases = [(n, s) for s in SHAPES for n in NOISE]

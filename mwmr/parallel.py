@@ -68,7 +68,7 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
         cluster = None
         if scheduler is None:
             cluster = LocalCluster(n_workers=min(workers, len(jobs)), threads_per_worker=1,
-                                   processes=True, dashboard_address=None)
+                                   processes=True, dashboard_address=":0")
         client = Client(scheduler or cluster)
         try:
             futures = [client.submit(run_job, *a, pure=False) for a in args]

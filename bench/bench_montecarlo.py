@@ -1,0 +1,44 @@
+"""``mwmr montecarlo`` wall time with 1 worker and with 2 Dask workers, in one run.
+
+Usage: python bench/bench_montecarlo.py [--trials 30]. Runs the trials of eq. (36) for the
+six controllers serially (--workers 1) and on a 2-worker local Dask cluster, checks that the
+two summaries are identical, and prints both wall times, their ratio (target >= 1.7) and
+the peak resident memory of this process and of its children (the Dask workers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+from mwmr.montecarlo import montecarlo
+from scenarios.loader import load_scenario, scenario_path
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--trials", type=int, default=30)
+    args = ap.parse_args()
+    scenario = load_scenario(scenario_path("lemniscate"))
+    walls, summaries = {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for workers in (1, 2):
+            t0 = time.perf_counter()
+            summaries[workers] = montecarlo(scenario, Path(tmp) / f"w{workers}",
+                                            trials=args.trials, workers=workers,
+                                            progress=False)
+            walls[workers] = time.perf_counter() - t0
+    self_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    child_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    print(f"\n{args.trials} trials x 6 controllers")
+    print(f"1 worker : {walls[1]:.1f} s")
+    print(f"2 workers: {walls[2]:.1f} s   speed-up {walls[1] / walls[2]:.2f}x")
+    print(f"identical summaries: {summaries[1] == summaries[2]}")
+    print(f"peak RSS: master {self_mb:.0f} MB, largest worker {child_mb:.0f} MB")
+
+
+if __name__ == "__main__":
+    main()

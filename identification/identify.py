@@ -1,0 +1,298 @@
+"""``mwmr identify``: from a log to identified parameters and a parameter file (DESIGN.md 6).
+
+Pipeline (each step in its own module):
+
+1. :mod:`identification.data` reads and checks the log;
+2. the fit part (the first ``1 - holdout`` of the log, or all of it when a second log is
+   given for validation) goes to :mod:`identification.regression`: Savitzky-Golay
+   derivatives of the encoder angles, the projected equations of DESIGN.md section 6,
+   bounded weighted least squares, covariance and collinearity checks;
+3. :mod:`identification.output_error` refines the estimate by output error;
+4. :mod:`identification.validate` runs the model free on the held-out data (NRMSE %).
+
+Verdicts. A parameter is reported ``identifiable: false`` (with the reason) when its column
+is not excited or nearly dependent on others (then it is held at its DESIGN.md default for
+the fit and the parameters it is confounded with are flagged too), or when its final 95 %
+interval is wider than its value. Fixed parameters (``fix``) are reported with their value,
+an interval of zero width and ``fixed: true``. All-zero torques are an error (nothing can be
+identified from a log without excitation), as is a log where no parameter appears at all;
+partial rank deficiency (e.g. a log with translation only, which leaves Jz and Jw, and the
+split between m and Jw, undetermined) is reported through the verdicts.
+
+Intervals are ``estimate +- 1.96 sd`` clipped below at 0 (all parameters are >= 0).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from identification.data import MIN_SAMPLES, IdentData, IdentificationError, load_log
+from identification.derivatives import sg_window
+from identification.output_error import OEResult, fit_output_error
+from identification.regression import (
+    PARAM_NAMES,
+    UNITS,
+    LinearEstimate,
+    build_regressor,
+    fit_linear,
+    params_with,
+)
+from identification.validate import ValidationResult, plot_validation, validate
+from mwmr.files import write_atomic, write_json_atomic, write_text_atomic
+from plant_fmu.reference import RobotParams
+
+MIN_VALIDATION_SAMPLES = 50
+"""Fewest samples of validation data (held-out tail or second log)."""
+
+
+@dataclass
+class ParameterEstimate:
+    """One identified parameter: the final value, its 95 % interval and the verdict."""
+
+    name: str
+    value: float
+    ci95: tuple[float | None, float | None]
+    identifiable: bool
+    reason: str | None = None
+    fixed: bool = False
+    linear_value: float | None = None
+    linear_ci95: tuple[float | None, float | None] = (None, None)
+
+    @property
+    def unit(self) -> str:
+        """SI unit of the parameter."""
+        return UNITS[self.name]
+
+
+@dataclass
+class IdentResult:
+    """Everything :func:`identify` found (see :func:`write_results` for the files)."""
+
+    source: str
+    parameters: dict[str, ParameterEstimate]
+    linear: LinearEstimate
+    output_error: OEResult | None
+    validation: ValidationResult | None
+    validation_note: str
+    geometry: RobotParams
+    fit_samples: int
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def params(self) -> RobotParams:
+        """The identified robot (non-identifiable parameters at their held value)."""
+        return params_with(self.geometry, {n: p.value for n, p in self.parameters.items()})
+
+
+def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
+             fix: Mapping[str, float] | None = None,
+             validation_log: str | Path | None = None, holdout: float = 0.25,
+             geometry: RobotParams | None = None, refine: bool = True) -> IdentResult:
+    """Identify ``m, Jz, Jw, D_theta, fc1..fc4`` from the CSV log at ``log_path``.
+
+    columns: ``{their name: our name}`` for logs written elsewhere (also applied to the
+    validation log); fix: parameters held at known values; validation_log: a second log to
+    validate on (then all of ``log_path`` is fitted), else the last ``holdout`` fraction of
+    the log is held out (0: no validation); geometry: ``r, L, l, w_eps`` (and the defaults
+    used for parameters that cannot be estimated), DESIGN.md section 2 by default;
+    refine: run the output-error stage (else report the linear estimate).
+    Raises IdentificationError for unusable logs or arguments.
+    """
+    data = load_log(log_path, columns)
+    val = load_log(validation_log, columns) if validation_log is not None else None
+    return identify_data(data, fix=fix, validation=val, holdout=holdout, geometry=geometry,
+                         refine=refine)
+
+
+def _check_fix(fix: Mapping[str, float] | None, source: str) -> dict[str, float]:
+    out = {}
+    for name, value in (fix or {}).items():
+        if name not in PARAM_NAMES:
+            raise IdentificationError(
+                f"{source}: cannot fix {name!r}: not an identified parameter; allowed: "
+                f"{', '.join(PARAM_NAMES)} (r, L, l, w_eps are given, not fitted)")
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise IdentificationError(f"{source}: fixed {name} = {value!r} is not a number")\
+                from None
+        if not math.isfinite(v) or v < 0:
+            raise IdentificationError(f"{source}: fixed {name} = {value!r}: expected a "
+                                      "finite number >= 0")
+        out[name] = v
+    if len(out) == len(PARAM_NAMES):
+        raise IdentificationError(f"{source}: every parameter is fixed; nothing to identify")
+    return out
+
+
+def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
+                  validation: IdentData | None = None, holdout: float = 0.25,
+                  geometry: RobotParams | None = None, refine: bool = True) -> IdentResult:
+    """:func:`identify` on an already loaded log (and optional validation log)."""
+    geometry = geometry or RobotParams()
+    fixed = _check_fix(fix, data.source)
+    timings: dict[str, float] = {}
+    if validation is not None:
+        fit, val = data, validation
+        note = f"second log {validation.source}"
+    else:
+        if not 0.0 <= holdout < 1.0:
+            raise IdentificationError(f"{data.source}: holdout = {holdout!r}: expected a "
+                                      "fraction in [0, 1)")
+        n_fit = int(round(data.n * (1.0 - holdout)))
+        fit = data.slice(0, n_fit)
+        val = data.slice(n_fit, label=f"{data.source} (held-out tail)") if holdout else None
+        note = (f"held-out last {100 * holdout:g} % of {data.source} "
+                f"(t >= {data.time[n_fit]:g} s)" if holdout else "none (holdout = 0)")
+        if fit.n < MIN_SAMPLES:
+            raise IdentificationError(
+                f"{data.source}: too few samples to fit: {fit.n} after holding out "
+                f"{100 * holdout:g} %, identification needs at least {MIN_SAMPLES}")
+    if val is not None and val.n < MIN_VALIDATION_SAMPLES:
+        raise IdentificationError(
+            f"{val.source}: validation data too short: {val.n} samples, need at least "
+            f"{MIN_VALIDATION_SAMPLES}")
+    if not np.any(fit.tau != 0.0):
+        raise IdentificationError(
+            f"{data.source}: no excitation: all torques tau1..tau4 are zero, so no parameter "
+            "can be identified; record a log with an excitation (scenarios/excitation.toml)")
+
+    t0 = time.perf_counter()
+    window = sg_window(fit.dt)
+    reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry, window)
+    lin = fit_linear(reg, fixed=fixed, base=geometry, source=data.source, lag=window)
+    timings["linear_s"] = time.perf_counter() - t0
+
+    oe: OEResult | None = None
+    final_values = lin.values.copy()
+    final_ci = lin.ci95.copy()
+    fitted = [n for n, e in zip(PARAM_NAMES, lin.estimated, strict=True) if e]
+    if refine and fitted:
+        oe = fit_output_error(fit, geometry, lin.as_dict(), fitted)
+        timings["output_error_s"] = oe.wall_s
+        if np.all(np.isfinite(oe.values)) and np.all(np.isfinite(oe.ci95)):
+            final_values, final_ci = oe.values.copy(), oe.ci95.copy()
+
+    parameters: dict[str, ParameterEstimate] = {}
+    for j, name in enumerate(PARAM_NAMES):
+        value = float(final_values[j])
+        lin_ci = (max(float(lin.ci95[j, 0]), 0.0), float(lin.ci95[j, 1]))
+        if name in fixed:
+            parameters[name] = ParameterEstimate(name, value, (value, value), True,
+                                                 "fixed at a known value", fixed=True)
+            continue
+        if not lin.estimated[j]:
+            parameters[name] = ParameterEstimate(name, value, (None, None), False,
+                                                 lin.reasons.get(name))
+            continue
+        lo, hi = float(final_ci[j, 0]), float(final_ci[j, 1])
+        half = 0.5 * (hi - lo)
+        reason = lin.reasons.get(name) if not lin.identifiable[j] and \
+            "combination" in lin.reasons.get(name, "") else None
+        if reason is None and half > abs(value):
+            reason = f"95 % interval +-{half:.3g} is wider than the value {value:.3g}"
+        parameters[name] = ParameterEstimate(
+            name, value, (max(lo, 0.0), hi), reason is None, reason,
+            linear_value=float(lin.values[j]), linear_ci95=lin_ci)
+
+    result = IdentResult(source=data.source, parameters=parameters, linear=lin,
+                         output_error=oe, validation=None, validation_note=note,
+                         geometry=geometry, fit_samples=fit.n, timings=timings)
+    if val is not None:
+        t0 = time.perf_counter()
+        result.validation = validate(result.params(), val, note)
+        timings["validation_s"] = time.perf_counter() - t0
+    return result
+
+
+def _num(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def result_json(result: IdentResult, plot_name: str | None = None) -> dict:
+    """The JSON document of DESIGN.md section 5a for ``result``."""
+    params = {}
+    for name, p in result.parameters.items():
+        entry = {"value": _num(p.value), "ci95": [_num(p.ci95[0]), _num(p.ci95[1])],
+                 "identifiable": bool(p.identifiable), "reason": p.reason,
+                 "unit": p.unit, "fixed": p.fixed}
+        if p.linear_value is not None:
+            entry["linear"] = {"value": _num(p.linear_value),
+                               "ci95": [_num(p.linear_ci95[0]), _num(p.linear_ci95[1])]}
+        params[name] = entry
+    lin, oe = result.linear, result.output_error
+    fit = {
+        "log": result.source,
+        "samples": result.fit_samples,
+        "linear": {"rows": lin.rows, "condition_number": _num(lin.condition_number),
+                   "vif": {n: _num(v) for n, v in zip(PARAM_NAMES, lin.vif, strict=True)
+                           if math.isfinite(v)},
+                   "residual_sd_N": {"translation": lin.sigma[0], "yaw_over_a": lin.sigma[1]}},
+        "timings_s": {k: round(v, 3) for k, v in result.timings.items()},
+    }
+    if oe is not None:
+        fit["output_error"] = {"segments": oe.n_segments, "segment_samples": oe.segment_samples,
+                               "rk4_substeps": oe.n_substeps, "evaluations": oe.nfev,
+                               "converged": oe.success, "message": oe.message,
+                               "residual_rms": oe.sigma}
+    val = result.validation
+    validation: dict = {"data": result.validation_note, "fit": fit}
+    if val is not None:
+        validation.update(samples=val.samples,
+                          nrmse_percent={k: _num(v) for k, v in val.nrmse.items()},
+                          plot=plot_name)
+    return {"parameters": params, "validation": validation}
+
+
+def parameter_toml(result: IdentResult) -> str:
+    """The parameter file (top-level ``m Jz Jw D_theta fc1..fc4``) for ``mwmr run --params``."""
+    lines = [f"# Identified by mwmr identify from {result.source} (DESIGN.md section 6).",
+             "# Load with: mwmr run SCENARIO --params THIS_FILE. Missing keys keep the",
+             "# plant defaults; parameters found not identifiable are omitted (see below)."]
+    for name, p in result.parameters.items():
+        if p.identifiable and math.isfinite(p.value):
+            if p.fixed:
+                note = "fixed, not identified"
+            else:
+                note = f"95 % [{p.ci95[0]:.6g}, {p.ci95[1]:.6g}]"
+            lines.append(f"{name} = {float(p.value)!r}  # {p.unit}, {note}")
+        else:
+            lines.append(f"# {name} omitted: not identifiable: {p.reason}")
+    return "\n".join(lines) + "\n"
+
+
+def write_results(result: IdentResult, out_json: str | Path) -> None:
+    """Write ``out_json`` (DESIGN.md 5a), the parameter TOML beside it (same stem,
+    ``.toml``) and the validation plot (``<stem>_validation.png``), each atomically."""
+    out_json = Path(out_json)
+    plot = None
+    if result.validation is not None:
+        plot = out_json.with_name(f"{out_json.stem}_validation.png")
+        write_atomic(plot, lambda tmp: plot_validation(result.validation, tmp))
+    write_text_atomic(out_json.with_suffix(".toml"), parameter_toml(result))
+    write_json_atomic(out_json, result_json(result, plot.name if plot else None))
+
+
+def format_table(result: IdentResult) -> str:
+    """A text table: name, value, 95 % interval, unit, identifiable (reason)."""
+    rows = [f"{'parameter':<9} {'value':>12} {'95 % interval':>27}  {'unit':<10} identifiable"]
+    for name, p in result.parameters.items():
+        lo, hi = p.ci95
+        ci = "" if lo is None or hi is None else f"[{lo:.6g}, {hi:.6g}]"
+        verdict = "yes" if p.identifiable else "no"
+        if p.fixed:
+            verdict = "fixed"
+        elif p.reason:
+            verdict += f" ({p.reason})"
+        rows.append(f"{name:<9} {p.value:>12.6g} {ci:>27}  {p.unit:<10} {verdict}")
+    if result.validation is not None:
+        fits = ", ".join(f"{k} {v:.1f}" for k, v in result.validation.nrmse.items())
+        rows.append(f"validation ({result.validation_note}), NRMSE fit %: {fits}")
+    else:
+        rows.append(f"validation: {result.validation_note}")
+    return "\n".join(rows)

@@ -1,0 +1,116 @@
+"""Validation of an identified model on data not used to fit it (DESIGN.md section 6).
+
+The model is run free (simulation, not one-step prediction) with the logged torques from
+the first sample of the validation data where the Savitzky-Golay estimates are centred
+(half a window in): initial body velocity from the encoder speeds, initial pose from the
+smoothed measured pose. Fit per channel (wheel speeds w1..w4 from the encoders, pose x, y,
+phi as measured):
+
+    NRMSE fit = 100 (1 - ||y - yhat|| / ||y - mean(y)||)   [%]
+
+100 % is a perfect fit, 0 % is no better than the mean; the pose, an integral of the speeds,
+accumulates every error of the free run and is the stricter test.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from identification.data import IdentData
+from identification.derivatives import sg, sg_window
+from identification.output_error import BodySimulator, substeps
+from identification.regression import PARAM_NAMES, default_values
+from plant_fmu.reference import RobotParams, body_jacobian
+
+CHANNELS = ("w1", "w2", "w3", "w4", "x", "y", "phi")
+UNITS = ("rad/s",) * 4 + ("m", "m", "rad")
+
+
+def nrmse(y: np.ndarray, yhat: np.ndarray) -> float:
+    """NRMSE fit [%] of ``yhat`` to ``y`` (1-D)."""
+    spread = float(np.linalg.norm(y - np.mean(y)))
+    if spread == 0.0:
+        return float("nan")
+    return 100.0 * (1.0 - float(np.linalg.norm(y - yhat)) / spread)
+
+
+@dataclass
+class ValidationResult:
+    """Measured and simulated channels (CHANNELS order) on the validation data.
+
+    description: which data (held-out tail or second log); time: (N,); measured, simulated:
+    (N, 7); nrmse: fit per channel [%].
+    """
+
+    description: str
+    time: np.ndarray
+    measured: np.ndarray
+    simulated: np.ndarray
+    nrmse: dict[str, float]
+
+    @property
+    def samples(self) -> int:
+        """Number of compared samples."""
+        return len(self.time)
+
+
+def free_run(params: RobotParams, data: IdentData, start: int,
+             n_sub: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Simulate ``params`` with the torques of ``data`` from sample ``start`` on.
+
+    Returns (simulated, measured), each (N - start, 7) in CHANNELS order; the initial state
+    comes from the SG-smoothed encoder speeds and pose at ``start``.
+    """
+    window = sg_window(data.dt)
+    w_meas = sg(data.theta, data.dt, window, 1)
+    pose_s = sg(data.pose, data.dt, window, 0)
+    u0 = w_meas[start] @ body_jacobian(params.r, params.a).T
+    values = default_values(params)
+    if n_sub is None:
+        n_sub = substeps(data.dt, dict(zip(PARAM_NAMES, values, strict=True)), params)
+    sim = BodySimulator(params)
+    states = sim.simulate(values[None], u0[:, None, None], data.tau[start:-1, :, None],
+                          data.dt, n_sub)[:, :, 0, 0]                     # (N, 8)
+    w_sim = states[:, 0:3] @ sim.f0_r.T
+    phi0 = pose_s[start, 2]
+    c, s = np.cos(phi0), np.sin(phi0)
+    x = pose_s[start, 0] + c * states[:, 6] - s * states[:, 7]
+    y = pose_s[start, 1] + s * states[:, 6] + c * states[:, 7]
+    phi = phi0 + states[:, 5]
+    simulated = np.column_stack([w_sim, x, y, phi])
+    measured = np.column_stack([w_meas[start:], data.pose[start:]])
+    return simulated, measured
+
+
+def validate(params: RobotParams, data: IdentData, description: str) -> ValidationResult:
+    """Free-run fit of ``params`` on ``data`` (module docstring)."""
+    start = sg_window(data.dt) // 2
+    simulated, measured = free_run(params, data, start)
+    fits = {name: nrmse(measured[:, i], simulated[:, i]) for i, name in enumerate(CHANNELS)}
+    return ValidationResult(description=description, time=data.time[start:],
+                            measured=measured, simulated=simulated, nrmse=fits)
+
+
+def plot_validation(result: ValidationResult, path: Path) -> None:
+    """Measured vs simulated channels, one panel each, saved to ``path`` (Agg backend)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(CHANNELS), 1, figsize=(9, 12), sharex=True)
+    for i, (ax, name) in enumerate(zip(axes, CHANNELS, strict=True)):
+        ax.plot(result.time, result.measured[:, i], "k-", lw=1.0, label="measured")
+        ax.plot(result.time, result.simulated[:, i], "r--", lw=1.0, label="simulated")
+        ax.set_ylabel(f"{name} [{UNITS[i]}]")
+        ax.set_title(f"{name}: NRMSE fit {result.nrmse[name]:.1f} %", fontsize=9, loc="right")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"Validation (free run): {result.description}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
