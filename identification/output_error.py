@@ -14,9 +14,9 @@ so they are integrated in the body frame, ``u = R(phi)^T v`` (the same equations
 
 with ``w = F0 u / r``, together with ``s = int u`` (so ``theta - theta_0 = F0 s / r`` and
 ``phi - phi_0 = s_phi``) and the displacement ``q = int R(s_phi) [u_x, u_y]`` in the frame
-of the segment start. Classic RK4 with the substep of the FMU (``h <= h_max = 1 ms``, and
-short enough for the stiff smooth-sign friction near ``w = 0``), vectorized with numpy over
-segments and over the parameter perturbations of a finite-difference Jacobian.
+of the segment start. Classic RK4 with substeps ``h <= H_MAX = 0.5 ms`` (half the FMU's
+default: near wheel reversals the smooth-sign friction is stiff, see H_MAX), vectorized with
+numpy over segments and over the parameter perturbations of a finite-difference Jacobian.
 
 Segments. Over a long horizon the pose drifts and the fit becomes ill-conditioned and
 non-convex, so the fitted part of the log is cut into segments of about ``SEGMENT_S = 2 s``,
@@ -55,8 +55,12 @@ from plant_fmu.reference import RobotParams, body_jacobian, wheel_matrix
 
 SEGMENT_S = 2.0
 """Target segment length [s]."""
-H_MAX = 1e-3
-"""Largest RK4 substep [s] (the FMU's default ``h_max``)."""
+H_MAX = 5e-4
+"""Largest RK4 substep [s]. Near a wheel reversal the smooth sign tanh(w/w_eps) makes the
+friction stiff (about 2000 /s for the default robot) and the motion can stay on the sliding
+surface ``w_i ~ 0`` for a while; there RK4 at 1 ms (the FMU's default h_max) is off the
+exact solution by up to ~3e-4 rad of wheel angle (rms 4e-5), at 0.5 ms by 4e-5 (rms 4e-6),
+i.e. 1 % of the noise of a 4096-count encoder."""
 RK4_STABLE = 2.5
 """Largest ``h * lambda`` used (RK4 is stable on the real axis up to 2.78)."""
 CHANNELS = ("theta1", "theta2", "theta3", "theta4", "x", "y", "phi")
@@ -64,7 +68,7 @@ CHANNELS = ("theta1", "theta2", "theta3", "theta4", "x", "y", "phi")
 
 def substeps(dt: float, values: Mapping[str, float], geometry: RobotParams,
              h_max: float = H_MAX, margin: float = 1.25) -> int:
-    """RK4 substeps per log step: ``h <= h_max`` and ``h lambda <= RK4_STABLE``.
+    """RK4 substeps per log step (even): ``h <= h_max`` and ``h lambda <= RK4_STABLE``.
 
     lambda bounds the fastest friction mode near ``w = 0``, where the smooth sign has slope
     ``fc / w_eps``: ``(D + fc_max/w_eps) |F0 col|^2 / (r^2 Mq_ii)``, with ``margin`` on the
@@ -77,15 +81,17 @@ def substeps(dt: float, values: Mapping[str, float], geometry: RobotParams,
     mt = max(values["m"] + k, 1e-9)
     jt = max(values["Jz"] + k * a**2, 1e-12)
     lam = slope / r**2 * max(4.0 / mt, 4.0 * a**2 / jt)
-    h = min(h_max, RK4_STABLE / lam)
-    return max(1, int(np.ceil(dt / h - 1e-9)))
+    n = max(1, int(np.ceil(dt / min(h_max, RK4_STABLE / lam) - 1e-9)))
+    return n + n % 2
 
 
 class BodySimulator:
     """Vectorized RK4 of the body-frame dynamics for a batch of parameter sets and segments.
 
-    State per trajectory (axis 0 of the arrays): ``[u_x, u_y, vphi, s_x, s_y, s_phi, q_x,
-    q_y]``; batch axes ``(B, S)``: B parameter sets, S segments.
+    Integrated state ``[u_x, u_y, vphi, s_x, s_y, s_phi]`` (``s = int u``) with batch axes
+    ``(B, S)``: B parameter sets, S segments. The displacement ``q = int R(s_phi) [u_x, u_y]``
+    is integrated afterwards with Simpson's rule on the log steps (midpoints from the RK4
+    substeps), which saves the trigonometry in every RK4 stage.
     """
 
     def __init__(self, geometry: RobotParams) -> None:
@@ -96,27 +102,25 @@ class BodySimulator:
         self.f0t_r = self.f0_r.T.copy()                                   # g = F0^T Q / r
 
     def _rates(self, y: np.ndarray, tau: np.ndarray, prm: dict[str, np.ndarray]) -> np.ndarray:
+        """Time derivative of ``y`` (6, N) for torques ``tau`` (4, N) (flattened batch)."""
         u = y[0:3]
-        shape = u.shape[1:]
-        w = (self.f0_r @ u.reshape(3, -1)).reshape((4, *shape))
+        w = self.f0_r @ u
         q = tau - prm["D"] * w - prm["fc"] * np.tanh(w * (1.0 / self.w_eps))
-        g = (self.f0t_r @ q.reshape(4, -1)).reshape((3, *shape))
+        g = self.f0t_r @ q
         out = np.empty_like(y)
-        out[0] = (g[0] + prm["m"] * u[2] * u[1]) * prm["imt"]
-        out[1] = (g[1] - prm["m"] * u[2] * u[0]) * prm["imt"]
+        mu = prm["m"] * u[2]
+        out[0] = (g[0] + mu * u[1]) * prm["imt"]
+        out[1] = (g[1] - mu * u[0]) * prm["imt"]
         out[2] = g[2] * prm["ijt"]
         out[3:6] = u
-        c, s = np.cos(y[5]), np.sin(y[5])
-        out[6] = c * u[0] - s * u[1]
-        out[7] = s * u[0] + c * u[1]
         return out
 
-    def params(self, values: np.ndarray) -> dict[str, np.ndarray]:
-        """Batch parameter arrays from ``values`` (B, 8) in PARAM_NAMES order."""
+    def params(self, values: np.ndarray, segments: int = 1) -> dict[str, np.ndarray]:
+        """Flattened batch parameter arrays from ``values`` (B, 8) in PARAM_NAMES order."""
         values = np.asarray(values, dtype=float)
-        m, jz, jw, d = (values[:, i][:, None] for i in range(4))
+        m, jz, jw, d = (np.repeat(values[:, i], segments) for i in range(4))
         k = 4.0 * jw / self.r**2
-        return {"m": m, "D": d[None], "fc": values[:, 4:8].T[:, :, None],
+        return {"m": m, "D": d, "fc": np.repeat(values[:, 4:8].T, segments, axis=1),
                 "imt": 1.0 / np.maximum(m + k, 1e-12),
                 "ijt": 1.0 / np.maximum(jz + k * self.a**2, 1e-15)}
 
@@ -125,26 +129,51 @@ class BodySimulator:
         """Trajectories at the log samples.
 
         values: (B, 8) parameter sets; u0: (3, B, S) initial body velocities; tau: (L-1, 4, S)
-        torques held on each log step; returns (L, 8, B, S) states (s and q start at 0).
+        torques held on each log step; n_sub: RK4 substeps per log step (even, see
+        :func:`substeps`). Returns (L, 8, B, S) states ``[u, s, q]`` (s and q start at 0).
         """
-        prm = self.params(values)
-        n_steps = tau.shape[0]
         b, s = u0.shape[1], u0.shape[2]
-        y = np.zeros((8, b, s))
-        y[0:3] = u0
-        out = np.empty((n_steps + 1, 8, b, s))
+        n = b * s
+        prm = self.params(values, s)
+        n_steps = tau.shape[0]
+        half = max(n_sub // 2, 1)
+        n_sub = 2 * half
+        y = np.zeros((6, n))
+        y[0:3] = u0.reshape(3, n)
+        out = np.empty((n_steps + 1, 6, n))
+        mid = np.empty((n_steps, 6, n))
         out[0] = y
         h = dt / n_sub
+        taus = np.repeat(np.asarray(tau, dtype=float)[:, :, None, :], b, axis=2)
+        taus = taus.reshape(n_steps, 4, n)
         for j in range(n_steps):
-            tq = tau[j][:, None, :]
-            for _ in range(n_sub):
+            tq = taus[j]
+            for i in range(n_sub):
                 k1 = self._rates(y, tq, prm)
                 k2 = self._rates(y + (0.5 * h) * k1, tq, prm)
                 k3 = self._rates(y + (0.5 * h) * k2, tq, prm)
                 k4 = self._rates(y + h * k3, tq, prm)
                 y = y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+                if i == half - 1:
+                    mid[j] = y
             out[j + 1] = y
-        return out
+        q = self._displacement(out, mid, dt)
+        full = np.concatenate([out, q], axis=1)
+        return full.reshape(n_steps + 1, 8, b, s)
+
+    @staticmethod
+    def _displacement(out: np.ndarray, mid: np.ndarray, dt: float) -> np.ndarray:
+        """``q = int R(s_phi) [u_x, u_y]`` at the samples by Simpson's rule (L, 2, N)."""
+        def rate(y: np.ndarray) -> np.ndarray:
+            c, s = np.cos(y[:, 5]), np.sin(y[:, 5])
+            return np.stack([c * y[:, 0] - s * y[:, 1], s * y[:, 0] + c * y[:, 1]], axis=1)
+
+        f = rate(out)
+        fm = rate(mid)
+        inc = dt / 6.0 * (f[:-1] + 4.0 * fm + f[1:])
+        q = np.zeros((len(out), 2, out.shape[2]))
+        np.cumsum(inc, axis=0, out=q[1:])
+        return q
 
 
 @dataclass
@@ -287,7 +316,7 @@ class _Problem:
 
 def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str, float],
                      fitted: Sequence[str], *, segment_s: float = SEGMENT_S,
-                     h_max: float = H_MAX, max_nfev: int = 30) -> OEResult:
+                     max_nfev: int = 30) -> OEResult:
     """Refine ``start`` (all 8 parameters by name) by output error; fit the names in
     ``fitted``, hold the others at their ``start`` value. See the module docstring."""
     t0 = time.perf_counter()
@@ -296,7 +325,7 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
     seg_len = max(20, int(round(segment_s / data.dt)))
     n_seg = max(1, data.n // seg_len)
     seg_len = data.n // n_seg
-    n_sub = substeps(data.dt, dict(zip(PARAM_NAMES, values0, strict=True)), geometry, h_max)
+    n_sub = substeps(data.dt, dict(zip(PARAM_NAMES, values0, strict=True)), geometry)
     window = sg_window(data.dt)
     u_sg = sg(data.theta, data.dt, window, 1) @ body_jacobian(geometry.r, geometry.a).T
     typical = np.array([1.0, 0.1, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-2])

@@ -6,6 +6,7 @@ Exit status: 0 success, 2 bad input (one-line reason on stderr), 1 failure durin
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -39,9 +40,8 @@ def cmd_build_fmu(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from plant_fmu.info import format_table, variables_table
-
     from plant_fmu.build import fmu_path
+    from plant_fmu.info import format_table, variables_table
 
     fmu = fmu_path()
     print(f"{fmu}\n")
@@ -207,9 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``mwmr`` console command."""
-    from identification.data import IdentificationError
-
     from controller.master import RunError
+    from identification.data import IdentificationError
     from mwmr.params import ParamsError
     from plant_fmu.build import BuildError
     from scenarios.loader import ScenarioError
@@ -223,6 +222,9 @@ def main(argv: list[str] | None = None) -> int:
     except (RunError, BuildError) as exc:
         print(f"mwmr: {exc}", file=sys.stderr)
         return 1
+    except BrokenPipeError:  # e.g. `mwmr info | head`: the reader left; end quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print("mwmr: interrupted; logs written so far are on disk", file=sys.stderr)
         return 130

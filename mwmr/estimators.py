@@ -4,8 +4,8 @@ For every case of a sweep over pose noise and disturbance shape:
 
 * **open loop**: one closed-loop run (HETMPC without observer) is logged; every estimator
   is fed the same logged measurements (pose, encoder increments), so they see identical
-  data. Reported per disturbance component: RMSE after ``SETTLE_S``, settling time (last
-  time the error leaves the band ``BAND``), chattering (total variation of the estimate
+  data. Reported per disturbance component: RMSE after ``SETTLE_S``, settling time (the
+  longest stretch outside the band ``BAND``), chattering (total variation of the estimate
   per second) and CPU time per update;
 * **closed loop**: each estimator inside HETMPC: IAE, ISE and triggers.
 
@@ -77,18 +77,21 @@ def replay(observer, log: pd.DataFrame, step: float) -> tuple[np.ndarray, float]
 
 
 def estimate_stats(times: np.ndarray, est: np.ndarray, truth: np.ndarray) -> dict:
-    """RMSE after SETTLE_S, settling time, chattering per component."""
+    """Per component: RMSE after SETTLE_S; settling time, the longest stretch of time the
+    error spends outside BAND (the initial convergence, or the recovery after a step);
+    chattering, the total variation of the estimate per second."""
     out = {}
     after = times >= SETTLE_S
+    step = float(times[1] - times[0])
     duration = times[-1] - times[0]
     for j, comp in enumerate(COMPONENTS):
         err = est[:, j] - truth[:, j]
-        outside = np.nonzero(np.abs(err) > BAND[j])[0]
-        settle = 0.0 if outside.size == 0 else (
-            None if outside[-1] == len(err) - 1 else float(times[outside[-1] + 1]))
+        outside = np.concatenate([[0], (np.abs(err) > BAND[j]).astype(int), [0]])
+        edges = np.diff(outside)
+        stretches = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
         out[comp] = {
             "rmse": float(np.sqrt(np.mean(err[after] ** 2))),
-            "settling_s": settle,
+            "settling_s": float(stretches.max() * step) if stretches.size else 0.0,
             "chattering_per_s": float(np.sum(np.abs(np.diff(est[:, j]))) / duration),
         }
     return out

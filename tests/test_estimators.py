@@ -74,3 +74,19 @@ def test_same_seed_same_summary(tmp_path):
                 for row in summary["open_loop"]], summary["closed_loop"]
 
     assert without_cpu(a) == without_cpu(b)
+
+
+def test_estimate_stats_definitions():
+    import numpy as np
+
+    from mwmr.estimators import estimate_stats
+
+    t = np.arange(0.0, 10.0, 0.1)
+    truth = np.zeros((100, 3))
+    est = np.zeros((100, 3))
+    est[:12, 0] = 1.0  # 1.2 s outside the band at the start
+    est[50:53, 0] = 1.0  # and 0.3 s later
+    s = estimate_stats(t, est, truth)["fx"]
+    assert s["settling_s"] == pytest.approx(1.2)
+    assert s["rmse"] == pytest.approx(np.sqrt(3 / 50))  # samples from 5 s on: 3 of 50
+    assert s["chattering_per_s"] == pytest.approx(3.0 / 9.9)  # total variation 3 over 9.9 s

@@ -1,0 +1,103 @@
+"""Benchmark of ``mwmr identify`` (DESIGN.md section 6) on a 60 s, 100 Hz excitation log.
+
+Run by hand: ``python bench/bench_identify.py [--noise] [--seconds 60]``. Prints the wall
+time of each stage (reading the log, linear regression, output error, validation), the
+peak Python heap (tracemalloc) and the process' peak resident memory, and the accuracy
+against the parameters the log was simulated with. The log is simulated with
+``plant_fmu.reference.simulate`` on the torque program of ``scenarios/excitation.toml``
+(not timed). Target: the whole fit under 30 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from identification.data import load_log
+from identification.identify import format_table, identify_data
+from identification.regression import PARAM_NAMES, default_values
+from plant_fmu.reference import RobotParams, simulate, wheel_matrix
+from scenarios import SCENARIO_DIR, load_scenario
+
+TRUE = RobotParams(m=23.0, Jz=1.9, Jw=0.004, D_theta=0.03, fc=(0.08, 0.13, 0.10, 0.12))
+
+
+def make_log(seconds: float, step: float, noise: bool, seed: int = 0) -> pd.DataFrame:
+    """Simulated excitation log with the master's columns (optionally noisy sensors)."""
+    n = int(round(seconds / step))
+    times = np.arange(n) * step
+    exc = load_scenario(SCENARIO_DIR / "excitation.toml").excitation
+    tau = np.clip(np.column_stack([exc.tau1(times), exc.tau2(times), exc.tau3(times),
+                                   exc.tau4(times)]), -2.0, 2.0)
+    states = simulate(TRUE, times, tau[:-1], np.zeros((n - 1, 3)), np.zeros(10), rtol=1e-10,
+                      atol=1e-12)
+    rng = np.random.default_rng(seed)
+    pose = states[:, 0:3].copy()
+    theta = states[:, 6:10].copy()
+    if noise:
+        pose += rng.standard_normal(pose.shape) * np.array([1e-3, 1e-3, 2e-3])
+        q = 2 * np.pi / 4096
+        theta = np.round(theta / q) * q
+    w = np.array([wheel_matrix(s[2], TRUE.a) @ s[3:6] / TRUE.r for s in states])
+    cols = {"time": times, "x": pose[:, 0], "y": pose[:, 1], "phi": pose[:, 2],
+            "vx": states[:, 3], "vy": states[:, 4], "vphi": states[:, 5]}
+    cols.update({f"tau{i + 1}": tau[:, i] for i in range(4)})
+    cols.update({f"w{i + 1}": w[:, i] for i in range(4)})
+    cols.update({f"theta{i + 1}": theta[:, i] for i in range(4)})
+    return pd.DataFrame(cols)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--step", type=float, default=0.01)
+    ap.add_argument("--noise", action="store_true", help="1 mm / 2 mrad pose noise and "
+                    "4096-count encoders")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    frame = make_log(args.seconds, args.step, args.noise)
+    print(f"simulated {args.seconds:g} s at {1 / args.step:g} Hz ({len(frame)} rows) in "
+          f"{time.perf_counter() - t0:.1f} s (not part of the fit)")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "log.csv"
+        frame.to_csv(path, index=False, float_format="%.12g")
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        data = load_log(path)
+        t_load = time.perf_counter() - t0
+        result = identify_data(data)
+        total = time.perf_counter() - t0
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    tm = result.timings
+    oe = result.output_error
+    print(f"load {t_load:.2f} s | linear {tm['linear_s']:.2f} s | output error "
+          f"{tm.get('output_error_s', 0.0):.2f} s ({oe.nfev} batched simulations, "
+          f"{oe.n_segments} segments x {oe.segment_samples} samples, {oe.n_substeps} RK4 "
+          f"substeps/sample) | validation {tm.get('validation_s', 0.0):.2f} s | total "
+          f"{total:.2f} s")
+    print(f"peak Python heap (tracemalloc) {peak / 2**20:.1f} MiB, peak RSS {rss:.0f} MiB")
+    truth = default_values(TRUE)
+    print(f"{'param':<8} {'true':>9} {'linear':>11} {'err %':>8} {'final':>11} {'err %':>8} "
+          f"{'ci half %':>9}")
+    for j, name in enumerate(PARAM_NAMES):
+        p = result.parameters[name]
+        half = (p.ci95[1] - p.ci95[0]) / 2 if p.ci95[0] is not None else float("nan")
+        print(f"{name:<8} {truth[j]:>9.5g} {result.linear.values[j]:>11.6g} "
+              f"{100 * (result.linear.values[j] / truth[j] - 1):>+8.3f} {p.value:>11.6g} "
+              f"{100 * (p.value / truth[j] - 1):>+8.4f} {100 * half / truth[j]:>9.4f}")
+    print(format_table(result))
+    return 0 if total < 30.0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

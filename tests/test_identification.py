@@ -1,0 +1,391 @@
+"""Identification (DESIGN.md section 6): accuracy on simulated logs, verdicts, bad logs, files.
+
+Logs are generated here with ``plant_fmu.reference.simulate`` on the torque program of
+``scenarios/excitation.toml`` (:func:`simulate_log` + :func:`make_log`). To use logs of the
+real FMU instead, replace :func:`simulate_log` by ``controller.master.run_scenario(...,
+controller="open-loop")`` with ``[sensors]`` noise; the rest of the file takes any DataFrame
+with the log columns.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from identification.data import IdentificationError, from_frame, load_log
+from identification.derivatives import acceleration_kernel, sg, sg_window, wheel_kinematics
+from identification.identify import format_table, identify, write_results
+from identification.output_error import BodySimulator
+from identification.regression import PARAM_NAMES, build_regressor, default_values
+from identification.validate import nrmse
+from mwmr.params import load_params
+from plant_fmu.reference import (
+    RobotParams,
+    mass_matrix,
+    rotation,
+    simulate,
+    state_derivative,
+    wheel_matrix,
+)
+from scenarios import SCENARIO_DIR, load_scenario
+
+TRUE = RobotParams(m=23.0, Jz=1.9, Jw=0.004, D_theta=0.03, fc=(0.08, 0.13, 0.10, 0.12))
+TORQUE_LIMIT = 2.0
+LOG_COLUMNS = ["time", "x", "y", "phi", "vx", "vy", "vphi", "tau1", "tau2", "tau3", "tau4",
+               "w1", "w2", "w3", "w4", "theta1", "theta2", "theta3", "theta4", "fx", "fy",
+               "fw"]
+
+
+# --------------------------------------------------------------------------- log helpers
+
+
+def excitation_torques(times: np.ndarray) -> np.ndarray:
+    """The [excitation] program of scenarios/excitation.toml at ``times``, (N, 4), clipped
+    to the torque limit as the open-loop controller does."""
+    exc = load_scenario(SCENARIO_DIR / "excitation.toml").excitation
+    tau = np.column_stack([exc.tau1(times), exc.tau2(times), exc.tau3(times),
+                           exc.tau4(times)])
+    return np.clip(tau, -TORQUE_LIMIT, TORQUE_LIMIT)
+
+
+def simulate_log(params: RobotParams, tau: np.ndarray, step: float) -> tuple[np.ndarray,
+                                                                           np.ndarray]:
+    """Times (N,) and plant states (N, 10) for torques (N, 4); row k's torque acts on
+    [t_k, t_k+1) (the last row's torque is logged but acts after the log ends)."""
+    times = np.arange(len(tau)) * step
+    states = simulate(params, times, tau[:-1], np.zeros((len(tau) - 1, 3)), np.zeros(10),
+                      rtol=1e-10, atol=1e-12)
+    return times, states
+
+
+def make_log(times: np.ndarray, tau: np.ndarray, states: np.ndarray, params: RobotParams, *,
+             pose_noise: tuple[float, float, float] | None = None,
+             encoder_counts: int | None = None, seed: int = 0) -> pd.DataFrame:
+    """A DataFrame with the master's log columns; optional pose noise and quantization
+    ``theta_q = round(theta / (2 pi / counts)) * (2 pi / counts)``."""
+    rng = np.random.default_rng(seed)
+    pose = states[:, 0:3].copy()
+    if pose_noise is not None:
+        pose += rng.standard_normal(pose.shape) * np.asarray(pose_noise)
+    theta = states[:, 6:10].copy()
+    if encoder_counts:
+        q = 2 * np.pi / encoder_counts
+        theta = np.round(theta / q) * q
+    w = np.array([wheel_matrix(s[2], params.a) @ s[3:6] / params.r for s in states])
+    cols = {"time": times, "x": pose[:, 0], "y": pose[:, 1], "phi": pose[:, 2],
+            "vx": states[:, 3], "vy": states[:, 4], "vphi": states[:, 5]}
+    cols.update({f"tau{i + 1}": tau[:, i] for i in range(4)})
+    cols.update({f"w{i + 1}": w[:, i] for i in range(4)})
+    cols.update({f"theta{i + 1}": theta[:, i] for i in range(4)})
+    cols.update({k: np.zeros(len(times)) for k in ("fx", "fy", "fw")})
+    return pd.DataFrame(cols)[LOG_COLUMNS]
+
+
+def write_log(frame: pd.DataFrame, path: Path) -> Path:
+    frame.to_csv(path, index=False, float_format="%.12g")
+    return path
+
+
+@pytest.fixture(scope="module")
+def excitation_run():
+    """60 s at 100 Hz of the excitation program on the TRUE robot."""
+    step = 0.01
+    tau = excitation_torques(np.arange(6000) * step)
+    times, states = simulate_log(TRUE, tau, step)
+    return times, tau, states
+
+
+@pytest.fixture(scope="module")
+def clean_result(excitation_run, tmp_path_factory):
+    path = write_log(make_log(*excitation_run, TRUE),
+                     tmp_path_factory.mktemp("clean") / "log.csv")
+    return identify(path)
+
+
+@pytest.fixture(scope="module")
+def noisy_log(excitation_run, tmp_path_factory):
+    frame = make_log(*excitation_run, TRUE, pose_noise=(1e-3, 1e-3, 2e-3),
+                     encoder_counts=4096, seed=0)
+    return write_log(frame, tmp_path_factory.mktemp("noisy") / "log.csv"), frame
+
+
+@pytest.fixture(scope="module")
+def noisy_result(noisy_log):
+    return identify(noisy_log[0])
+
+
+def truth(name: str) -> float:
+    return float(default_values(TRUE)[PARAM_NAMES.index(name)])
+
+
+# --------------------------------------------------------------------------- equations
+
+
+def test_body_rows_equal_world_equation_of_design_section_6():
+    """The regressor rows are R(phi)^T times the world-frame equation of DESIGN.md 6."""
+    rng = np.random.default_rng(3)
+    p = TRUE
+    r, a = p.r, p.a
+    phi, u, ud = rng.normal(), rng.normal(size=3), rng.normal(size=3)
+    tau = rng.normal(size=4)
+    R = rotation(phi)
+    v = R @ u
+    s_u = np.array([-u[2] * u[1], u[2] * u[0], 0.0])
+    vdot = R @ (ud + s_u)                         # d/dt (R u)
+    F = wheel_matrix(phi, a)
+    dF = (wheel_matrix(phi + 1e-7, a) - wheel_matrix(phi - 1e-7, a)) / 2e-7 * v[2]
+    w = F @ v / r
+    fc = np.asarray(p.fc) * np.tanh(w / p.w_eps)
+    lhs = F.T @ tau / r
+    rhs = (mass_matrix(p) @ vdot + p.Jw / r**2 * F.T @ dF @ v + F.T @ (p.D_theta * w + fc) / r)
+    # body rows at constant motion (no filtering effect): build from a 1-sample "log"
+    f0 = wheel_matrix(0.0, a)
+    row = np.zeros((3, 8))
+    row[0:2, 0] = (ud + s_u)[0:2]
+    row[2, 1] = ud[2]
+    row[:, 2] = 4.0 / r**2 * np.array([ud[0], ud[1], a**2 * ud[2]])
+    row[:, 3] = f0.T @ (f0 @ u / r) / r
+    row[:, 4:8] = f0.T * np.tanh(f0 @ u / r / p.w_eps)[None, :] / r
+    assert np.allclose(row @ default_values(p), R.T @ rhs, rtol=1e-9, atol=1e-9)
+    assert np.allclose(R.T @ lhs, f0.T @ tau / r)
+
+
+def test_regressor_exact_on_noise_free_log(excitation_run):
+    """Consistent filtering keeps A theta = b nearly exact through friction reversals."""
+    times, tau, states = excitation_run
+    reg = build_regressor(states[:1500, 6:10], tau[:1500], 0.01, TRUE)
+    res = reg.A @ default_values(TRUE) - reg.b
+    assert np.sqrt(np.mean(res**2)) < 0.01 * np.sqrt(np.mean(reg.b**2))
+
+
+def test_acceleration_kernel_reproduces_sg_second_derivative():
+    dt, window = 0.01, 15
+    g = acceleration_kernel(window, dt)
+    assert np.isclose(np.trapezoid(g, dx=dt), 1.0) and np.all(g >= 0)
+    t = np.arange(200) * dt
+    theta = np.sin(3 * t) + 0.2 * t**2
+    est = sg(theta, dt, window, 2)[100]
+    s = np.linspace(-7 * dt, 7 * dt, 20001)
+    acc = -9 * np.sin(3 * (t[100] + s)) + 0.4
+    exact = np.trapezoid(np.interp(s, np.arange(-7, 8) * dt, g) * acc, s)
+    assert est == pytest.approx(exact, rel=1e-6)
+
+
+def test_body_simulator_matches_reference():
+    """The vectorized body-frame RK4 integrates the equations of reference.py."""
+    rng = np.random.default_rng(5)
+    p = TRUE
+    sim = BodySimulator(p)
+    for _ in range(3):
+        phi, v = rng.normal(), rng.normal(size=3) * [0.5, 0.5, 1.0]
+        tau = rng.uniform(-1.5, 1.5, 4)
+        y = np.zeros((6, 1))
+        u = rotation(phi).T @ v
+        y[0:3, 0] = u
+        prm = sim.params(default_values(p)[None])
+        dy = sim._rates(y, tau[:, None], prm)[:, 0]
+        ref = state_derivative(np.r_[0.0, 0.0, phi, v, np.zeros(4)], tau, np.zeros(3), p)
+        vdot = ref[3:6]
+        udot = rotation(phi).T @ vdot - np.array([-v[2] * u[1], v[2] * u[0], 0.0])
+        assert np.allclose(dy[0:3], udot, rtol=1e-12, atol=1e-12)
+    times = np.arange(101) * 0.01
+    tau = rng.uniform(-1, 1, (100, 4))
+    ref = simulate(p, times, tau, np.zeros((100, 3)), np.r_[0, 0, 0.3, 0.2, -0.1, 0.5,
+                                                               np.zeros(4)])
+    u0 = rotation(0.3).T @ np.array([0.2, -0.1, 0.5])
+    errors = []
+    for n_sub in (20, 40):      # random torques: many reversals in the stiff region w ~ 0
+        out = sim.simulate(default_values(p)[None], u0[:, None, None], tau[:, :, None], 0.01,
+                           n_sub)[:, :, 0, 0]
+        theta = out[:, 3:6] @ (wheel_matrix(0.0, p.a) / p.r).T
+        errors.append(np.abs(theta - ref[:, 6:10]).max())
+        assert np.allclose(out[:, 5] + 0.3, ref[:, 2], atol=10 * errors[-1])
+    assert errors[1] < 1e-5 and errors[1] < errors[0] / 8      # converges at 4th order
+
+
+# --------------------------------------------------------------------------- accuracy
+
+
+def test_noise_free_log_within_one_percent(clean_result):
+    for name, p in clean_result.parameters.items():
+        assert p.identifiable, (name, p.reason)
+        assert p.value == pytest.approx(truth(name), rel=0.01), name
+    assert clean_result.output_error is not None and clean_result.output_error.success
+    assert all(v > 99.0 for v in clean_result.validation.nrmse.values())
+
+
+def test_noisy_log_accuracy_and_intervals(noisy_result):
+    tol = {"m": 0.03, "Jz": 0.05, "D_theta": 0.10, "fc1": 0.15, "fc2": 0.15, "fc3": 0.15,
+           "fc4": 0.15}
+    p = noisy_result.parameters
+    for name, rel in tol.items():
+        assert p[name].identifiable, (name, p[name].reason)
+        assert p[name].value == pytest.approx(truth(name), rel=rel), name
+        lo, hi = p[name].ci95
+        assert lo <= truth(name) <= hi, (name, p[name].value, p[name].ci95)
+    jw = p["Jw"]
+    assert (not jw.identifiable) or jw.value == pytest.approx(truth("Jw"), rel=0.25)
+    if jw.identifiable:
+        assert jw.ci95[0] <= truth("Jw") <= jw.ci95[1]
+    fits = noisy_result.validation.nrmse
+    assert min(fits[f"w{i}"] for i in range(1, 5)) > 95.0
+    assert min(fits[k] for k in ("x", "y", "phi")) > 90.0
+
+
+def test_fix_holds_parameter(noisy_log):
+    frame = noisy_log[1].iloc[:3000]
+    res = identify(write_log(frame, noisy_log[0].with_name("short.csv")),
+                   fix={"Jw": 0.004})
+    jw = res.parameters["Jw"]
+    assert jw.fixed and jw.value == 0.004 and jw.ci95 == (0.004, 0.004)
+    assert res.output_error is not None and not res.output_error.fitted[PARAM_NAMES.index("Jw")]
+    assert res.parameters["m"].value == pytest.approx(truth("m"), rel=0.03)
+    with pytest.raises(IdentificationError, match="cannot fix 'r'"):
+        identify(noisy_log[0], fix={"r": 0.05})
+
+
+def test_translation_only_is_flagged(tmp_path):
+    """Only the [1,1,1,1] pattern: no rotation, so Jz and the m/Jw split are not
+    identifiable; they are flagged rather than printed as numbers."""
+    step = 0.01
+    t = np.arange(1500) * step
+    c = 0.6 * np.sin(2 * np.pi * 0.2 * t) + 0.2 * np.sin(2 * np.pi * 0.9 * t)
+    tau = np.column_stack([c, c, c, c])
+    times, states = simulate_log(replace(TRUE, fc=(0.1, 0.1, 0.1, 0.1)), tau, step)
+    frame = make_log(times, tau, states, TRUE, pose_noise=(1e-3, 1e-3, 2e-3),
+                     encoder_counts=4096)
+    res = identify(write_log(frame, tmp_path / "trans.csv"))
+    p = res.parameters
+    assert not p["Jz"].identifiable and not p["Jw"].identifiable
+    assert not p["m"].identifiable and "Jw" in p["m"].reason
+    assert p["D_theta"].identifiable
+    assert p["D_theta"].value == pytest.approx(truth("D_theta"), rel=0.10)
+    text = format_table(res)
+    assert "Jz" in text and "no (" in text
+
+
+# --------------------------------------------------------------------------- bad logs
+
+
+def small_frame(n: int = 400) -> pd.DataFrame:
+    t = np.arange(n) * 0.01
+    cols = {"time": t, "x": 0 * t, "y": 0 * t, "phi": 0 * t}
+    cols.update({f"tau{i}": 0.5 * np.sin(t + i) for i in range(1, 5)})
+    cols.update({f"theta{i}": np.sin(t + i) for i in range(1, 5)})
+    return pd.DataFrame(cols)
+
+
+def test_missing_columns_are_listed(tmp_path):
+    path = write_log(small_frame().drop(columns=["theta2", "phi"]), tmp_path / "a.csv")
+    with pytest.raises(IdentificationError) as exc:
+        load_log(path)
+    msg = str(exc.value)
+    assert str(path) in msg and "theta2" in msg and "phi" in msg and "missing" in msg
+
+
+def test_column_mapping(tmp_path):
+    frame = small_frame().rename(columns={"time": "t", "theta1": "enc1"})
+    path = write_log(frame, tmp_path / "b.csv")
+    data = load_log(path, {"t": "time", "enc1": "theta1"})
+    assert data.n == 400 and data.dt == pytest.approx(0.01)
+    with pytest.raises(IdentificationError, match="unknown name"):
+        load_log(path, {"t": "tiem"})
+
+
+def test_nan_names_column_and_row(tmp_path):
+    frame = small_frame()
+    frame.loc[17, "tau3"] = np.nan
+    with pytest.raises(IdentificationError, match=r"'tau3'.*row 17"):
+        load_log(write_log(frame, tmp_path / "c.csv"))
+    frame = small_frame()
+    frame.loc[5, "x"] = np.inf
+    with pytest.raises(IdentificationError, match=r"'x'.*row 5"):
+        from_frame(frame)
+
+
+def test_time_checks(tmp_path):
+    frame = small_frame()
+    frame.loc[50, "time"] = frame.loc[48, "time"]
+    with pytest.raises(IdentificationError, match="not strictly increasing.*row 50"):
+        load_log(write_log(frame, tmp_path / "d.csv"))
+    frame = small_frame()
+    frame.loc[100:, "time"] += 0.005
+    with pytest.raises(IdentificationError, match="non-uniform time step"):
+        from_frame(frame)
+
+
+def test_too_few_samples(tmp_path):
+    with pytest.raises(IdentificationError, match="too few samples.*at least 200"):
+        load_log(write_log(small_frame(120), tmp_path / "e.csv"))
+
+
+def test_zero_torques_are_an_error(tmp_path):
+    frame = small_frame()
+    for i in range(1, 5):
+        frame[f"tau{i}"] = 0.0
+    with pytest.raises(IdentificationError, match="no excitation: all torques"):
+        identify(write_log(frame, tmp_path / "f.csv"))
+
+
+def test_torques_that_move_nothing_are_an_error(tmp_path):
+    frame = small_frame()
+    c = 0.5 * np.sin(frame["time"])
+    for i, s in enumerate((1, 1, -1, -1), start=1):
+        frame[f"tau{i}"] = s * c
+        frame[f"theta{i}"] = 0.0
+    with pytest.raises(IdentificationError, match="no excitation"):
+        identify(write_log(frame, tmp_path / "g.csv"))
+
+
+def test_unreadable_file(tmp_path):
+    with pytest.raises(IdentificationError, match="no such file"):
+        load_log(tmp_path / "nope.csv")
+
+
+# --------------------------------------------------------------------------- files
+
+
+def test_json_matches_schema_and_toml_loads(noisy_result, tmp_path):
+    out = tmp_path / "res" / "params.json"
+    write_results(noisy_result, out)
+    doc = json.loads(out.read_text())
+    assert set(doc) == {"parameters", "validation"}
+    assert set(doc["parameters"]) == set(PARAM_NAMES)
+    for name, entry in doc["parameters"].items():
+        assert isinstance(entry["value"], float), name
+        assert isinstance(entry["identifiable"], bool)
+        lo, hi = entry["ci95"]
+        assert isinstance(lo, float) and isinstance(hi, float) and lo <= entry["value"] <= hi
+        assert "reason" in entry
+    val = doc["validation"]
+    assert set(val["nrmse_percent"]) == {"w1", "w2", "w3", "w4", "x", "y", "phi"}
+    assert (out.parent / val["plot"]).stat().st_size > 1000
+    toml_path = out.with_suffix(".toml")
+    data = tomllib.loads(toml_path.read_text())
+    identifiable = {n for n, e in doc["parameters"].items() if e["identifiable"]}
+    assert set(data) == identifiable
+    assert all(isinstance(v, float) for v in data.values())
+    params = load_params(toml_path, RobotParams())
+    assert params.m == pytest.approx(doc["parameters"]["m"]["value"])
+    assert not list(out.parent.glob(".*"))          # no temporary files left behind
+    assert "m" in format_table(noisy_result)
+
+
+def test_nrmse_definition():
+    y = np.array([0.0, 1.0, 2.0, 3.0])
+    assert nrmse(y, y) == 100.0
+    assert nrmse(y, np.full(4, 1.5)) == pytest.approx(0.0)
+    assert math.isnan(nrmse(np.ones(3), np.ones(3)))
+
+
+def test_sg_window_from_rate():
+    assert sg_window(0.01) == 15 and sg_window(0.1) == 5 and sg_window(0.001) % 2 == 1
+    kin = wheel_kinematics(np.outer(np.arange(100) * 0.01, np.ones(4)), 0.01, TRUE)
+    assert np.allclose(kin.w, 1.0) and np.allclose(kin.wdot, 0.0, atol=1e-9)
