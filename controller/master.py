@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from controller.compose import Measurement, build_controller
@@ -107,8 +108,11 @@ def run_scenario(
     cpu = 0.0
     wall0 = time.perf_counter()
     failure = None
+    # The controller's matrices are 6 x 6: BLAS threads only add synchronization (one
+    # thread: the periodic-MPC lemniscate 13.3 s -> 5.0 s wall on 2 cores, bench_e2e.py).
     try:
-        with open(out / "log.csv", "w", newline="", buffering=1) as fh:
+        with (threadpool_limits(limits=1, user_api="blas"),
+              open(out / "log.csv", "w", newline="", buffering=1) as fh):
             writer = csv.writer(fh)
             writer.writerow(LOG_COLUMNS)
             for k in tqdm(range(steps), desc=f"{controller}", unit="step", delay=2.0,

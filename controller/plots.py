@@ -31,7 +31,8 @@ def trajectory(runs: dict[str, pd.DataFrame], path: Path) -> Path:
     for name, log in runs.items():
         ax.plot(log["x_true"], log["y_true"], lw=1, label=name)
     ax.set(xlabel="x [m]", ylabel="y [m]", title="Trajectory tracking", aspect="equal")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=4)
+    fig.tight_layout()
     return _save(fig, path)
 
 

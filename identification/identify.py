@@ -40,6 +40,7 @@ from identification.regression import (
     UNITS,
     LinearEstimate,
     build_regressor,
+    default_values,
     fit_linear,
     params_with,
 )
@@ -168,12 +169,21 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
     lin = fit_linear(reg, fixed=fixed, base=geometry, source=data.source, lag=window)
     timings["linear_s"] = time.perf_counter() - t0
 
+    # Parameters the linear stage cannot determine at all (interval wider than the value)
+    # are held at their default for the output-error fit: its simulation would otherwise
+    # run with a meaningless value (e.g. a near-zero inertia makes it stiff).
+    defaults = default_values(geometry)
+    uncertain = set(lin.uncertain())
+    start = lin.values.copy()
+    for name in uncertain:
+        start[PARAM_NAMES.index(name)] = defaults[PARAM_NAMES.index(name)]
+    fitted = [n for n, e in zip(PARAM_NAMES, lin.estimated, strict=True)
+              if e and n not in uncertain]
     oe: OEResult | None = None
-    final_values = lin.values.copy()
-    final_ci = lin.ci95.copy()
-    fitted = [n for n, e in zip(PARAM_NAMES, lin.estimated, strict=True) if e]
+    final_values, final_ci = start.copy(), lin.ci95.copy()
     if refine and fitted:
-        oe = fit_output_error(fit, geometry, lin.as_dict(), fitted)
+        oe = fit_output_error(fit, geometry, dict(zip(PARAM_NAMES, start, strict=True)),
+                              fitted)
         timings["output_error_s"] = oe.wall_s
         if np.all(np.isfinite(oe.values)) and np.all(np.isfinite(oe.ci95)):
             final_values, final_ci = oe.values.copy(), oe.ci95.copy()
@@ -185,20 +195,24 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
         if name in fixed:
             parameters[name] = ParameterEstimate(name, value, (value, value), True,
                                                  "fixed at a known value", fixed=True)
-            continue
-        if not lin.estimated[j]:
+        elif not lin.estimated[j]:
             parameters[name] = ParameterEstimate(name, value, (None, None), False,
                                                  lin.reasons.get(name))
-            continue
-        lo, hi = float(final_ci[j, 0]), float(final_ci[j, 1])
-        half = 0.5 * (hi - lo)
-        reason = lin.reasons.get(name) if not lin.identifiable[j] and \
-            "combination" in lin.reasons.get(name, "") else None
-        if reason is None and half > abs(value):
-            reason = f"95 % interval +-{half:.3g} is wider than the value {value:.3g}"
-        parameters[name] = ParameterEstimate(
-            name, value, (max(lo, 0.0), hi), reason is None, reason,
-            linear_value=float(lin.values[j]), linear_ci95=lin_ci)
+        elif name in uncertain:
+            parameters[name] = ParameterEstimate(
+                name, value, lin_ci, False,
+                f"{lin.reasons[name]} (linear stage, estimate {lin.values[j]:.3g}); held at "
+                f"the default {value:g} for the output-error fit",
+                linear_value=float(lin.values[j]), linear_ci95=lin_ci)
+        else:
+            lo, hi = float(final_ci[j, 0]), float(final_ci[j, 1])
+            half = 0.5 * (hi - lo)
+            reason = lin.reasons.get(name) if name in lin.confounded else None
+            if reason is None and half > abs(value):
+                reason = f"95 % interval +-{half:.3g} is wider than the value {value:.3g}"
+            parameters[name] = ParameterEstimate(
+                name, value, (max(lo, 0.0), hi), reason is None, reason,
+                linear_value=float(lin.values[j]), linear_ci95=lin_ci)
 
     result = IdentResult(source=data.source, parameters=parameters, linear=lin,
                          output_error=oe, validation=None, validation_note=note,

@@ -64,6 +64,12 @@ i.e. 1 % of the noise of a 4096-count encoder."""
 RK4_STABLE = 2.5
 """Largest ``h * lambda`` used (RK4 is stable on the real axis up to 2.78)."""
 CHANNELS = ("theta1", "theta2", "theta3", "theta4", "x", "y", "phi")
+MAX_OUTER = 5
+"""Most least-squares runs (each after moving the segments' u0 and the channel weights)."""
+SIGMA_FLOOR = 1e-5
+"""Smallest noise level assumed for a channel [rad or m]: about the integration accuracy of
+the simulation (see H_MAX); a residual below it is model error, not noise, and must not
+give a noise-free channel (e.g. a simulated pose) an unbounded weight."""
 
 
 def substeps(dt: float, values: Mapping[str, float], geometry: RobotParams,
@@ -201,28 +207,53 @@ class OEResult:
     wall_s: float
 
 
+def segment_starts(w: np.ndarray, dt: float, segment_s: float = SEGMENT_S,
+                   slack: float = 0.125) -> tuple[np.ndarray, int]:
+    """Start samples and common length of the output-error segments.
+
+    The log is cut into ``S`` pieces of about ``segment_s``; each segment is ``slack`` of a
+    piece shorter than the piece and starts where, within the first ``slack`` of its piece,
+    the smallest wheel speed ``min_i |w_i|`` (SG estimate ``w``, (N, 4)) is largest. A
+    segment that starts with a wheel near ``w = 0``, where Coulomb friction is stiff, has an
+    initial velocity that the outputs hardly see and a Gauss-Newton step on it that
+    converges slowly.
+    """
+    n = len(w)
+    piece = max(20, int(round(segment_s / dt)))
+    n_seg = max(1, n // piece)
+    piece = n // n_seg
+    free = int(slack * piece)
+    seg_len = piece - free
+    low = np.abs(w).min(axis=1)
+    starts = np.array([s * piece + int(np.argmax(low[s * piece: s * piece + free + 1]))
+                       for s in range(n_seg)])
+    return starts, seg_len
+
+
 class _Problem:
     """Segmented output error with the segments' initial velocities projected out.
 
-    The least-squares variables are the fitted physical parameters only. For each call the
-    initial body velocities ``u0`` of the segments (3 per segment, independent) take one
-    Gauss-Newton step from their previous value, and the residual and Jacobian returned are
-    those of the variable-projection problem: ``(I - P_u) r`` and ``(I - P_u) J_theta``
-    (Kaufman), with ``P_u`` the projector on the columns of ``J_u`` of each segment. So
-    ``least_squares`` works on a (rows x 8) Jacobian, and ``(J^T J)^-1`` of the projected
-    Jacobian is the covariance of theta marginalized over the ``u0``.
+    The least-squares variables are the fitted physical parameters only. Each call simulates
+    from the reference initial velocities ``u0`` of the segments (3 per segment) and returns
+    the residual and Jacobian of the variable-projection problem, ``(I - P_u) r`` and
+    ``(I - P_u) J_theta`` (Kaufman), with ``P_u`` the projector on the columns of ``J_u`` of
+    each segment: the residual minimized over ``u0`` to second order in the ``u0`` step. The
+    reference ``u0`` stays fixed during one ``least_squares`` run (so the function is a
+    deterministic function of theta) and is moved to the optimum between runs
+    (:meth:`settle`). ``least_squares`` works on a (rows x 8) Jacobian, and ``(J^T J)^-1``
+    of the projected Jacobian is the covariance of theta marginalized over the ``u0``.
     """
 
     def __init__(self, data: IdentData, geometry: RobotParams, base: np.ndarray,
-                 fitted: np.ndarray, seg_len: int, n_seg: int, n_sub: int,
+                 fitted: np.ndarray, starts: np.ndarray, seg_len: int, n_sub: int,
                  u0: np.ndarray, phys_scale: np.ndarray, inv_sigma: np.ndarray) -> None:
         self.sim = BodySimulator(geometry)
         self.base = base.copy()
         self.fitted = np.flatnonzero(fitted)
         self.n_p = len(self.fitted)
-        self.S, self.L = n_seg, seg_len
+        self.S, self.L = len(starts), seg_len
         self.dt, self.n_sub = data.dt, n_sub
-        idx = np.arange(n_seg)[:, None] * seg_len + np.arange(seg_len)[None, :]   # (S, L)
+        idx = np.asarray(starts)[:, None] + np.arange(seg_len)[None, :]            # (S, L)
         self.tau = np.transpose(data.tau[idx[:, :-1]], (1, 2, 0))                 # (L-1, 4, S)
         self.theta = np.transpose(data.theta[idx], (1, 2, 0))                     # (L, 4, S)
         self.pose = np.transpose(data.pose[idx], (1, 2, 0))                       # (L, 3, S)
@@ -282,18 +313,24 @@ class _Problem:
         for c in range(3):
             u0b[c, 1 + self.n_p + c] += hu[c]
         states = self.sim.simulate(batch, u0b, self.tau, self.dt, self.n_sub)
-        e = (self.raw_residuals(states) * self.inv_sigma).reshape(nb, self.S, -1)
+        raw = self.raw_residuals(states)
+        self.last_raw = raw[0]
+        e = (raw * self.inv_sigma).reshape(nb, self.S, -1)
         r0 = e[0]                                                          # (S, rows)
         jp = np.stack([(e[1 + i] - r0) / hp[i] for i in range(self.n_p)], axis=-1)
         ju = np.stack([(e[1 + self.n_p + c] - r0) / hu[c][:, None] for c in range(3)],
                       axis=-1)                                             # (S, rows, 3)
         q, rr = np.linalg.qr(ju)                                           # per segment
         qt_r = np.einsum("srk,sr->sk", q, r0)
-        step = -np.linalg.solve(rr, qt_r[..., None])[..., 0]               # (S, 3)
+        # minimum-norm Gauss-Newton step: a u0 direction that the outputs hardly see (e.g.
+        # a wheel held at w ~ 0 by Coulomb friction at the segment start) is left alone
+        step = -(np.linalg.pinv(rr, rcond=1e-8) @ qt_r[..., None])[..., 0]    # (S, 3)
+        self.last_gain = float(np.sum(qt_r**2))
+        self.last_cost = float(np.sum(r0**2))
         r_proj = r0 - np.einsum("srk,sk->sr", q, qt_r)
         j_proj = jp - np.einsum("srk,skp->srp", q, np.einsum("srk,srp->skp", q, jp))
         self.last_step = float(np.max(np.abs(step.T) / self.u_scale[:, None]))
-        self.u0 = u0 + step.T
+        self.u0_next = u0 + step.T
         out = (r_proj.reshape(-1), j_proj.reshape(-1, self.n_p))
         self._cache = (z.copy(), *out)
         return out
@@ -304,12 +341,14 @@ class _Problem:
     def jac(self, z: np.ndarray) -> np.ndarray:
         return self.evaluate(z)[1]
 
-    def settle(self, z: np.ndarray, tol: float = 1e-6, max_iter: int = 5) -> None:
-        """Gauss-Newton steps on the u0 alone at fixed z until they stop moving."""
+    def settle(self, z: np.ndarray, tol: float = 1e-9, max_iter: int = 5) -> None:
+        """Gauss-Newton steps on the u0 alone at fixed z until the cost they would still
+        remove is below ``tol`` of the cost."""
         for _ in range(max_iter):
             self._cache = None
             self.evaluate(z)
-            if self.last_step < tol:
+            self.u0 = self.u0_next
+            if self.last_gain <= tol * self.last_cost:
                 break
         self._cache = None
 
@@ -322,38 +361,38 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
     t0 = time.perf_counter()
     values0 = np.array([float(start[n]) for n in PARAM_NAMES])
     fit_mask = np.array([n in fitted for n in PARAM_NAMES])
-    seg_len = max(20, int(round(segment_s / data.dt)))
-    n_seg = max(1, data.n // seg_len)
-    seg_len = data.n // n_seg
     n_sub = substeps(data.dt, dict(zip(PARAM_NAMES, values0, strict=True)), geometry)
     window = sg_window(data.dt)
-    u_sg = sg(data.theta, data.dt, window, 1) @ body_jacobian(geometry.r, geometry.a).T
+    w_sg = sg(data.theta, data.dt, window, 1)
+    u_sg = w_sg @ body_jacobian(geometry.r, geometry.a).T
+    starts, seg_len = segment_starts(w_sg, data.dt, segment_s)
+    n_seg = len(starts)
     typical = np.array([1.0, 0.1, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-2])
     phys_scale = np.maximum(np.abs(values0), typical)[fit_mask]
     noise = np.concatenate([noise_std(data.theta, window), noise_std(data.pose, window)])
-    prob = _Problem(data, geometry, values0, fit_mask, seg_len, n_seg, n_sub,
-                    u0=u_sg[np.arange(n_seg) * seg_len], phys_scale=phys_scale,
-                    inv_sigma=1.0 / np.maximum(noise, 1e-9))
+    prob = _Problem(data, geometry, values0, fit_mask, starts, seg_len, n_sub,
+                    u0=u_sg[starts], phys_scale=phys_scale,
+                    inv_sigma=1.0 / np.maximum(noise, SIGMA_FLOOR))
     z = values0[fit_mask]
     sol = None
-    sigma = noise
-    for _pass in range(3):
-        prob.settle(z)
+    sigma = np.maximum(noise, SIGMA_FLOOR)
+    for it in range(MAX_OUTER):
+        prob.settle(z)                              # u0 at their optimum for this z
+        if it:
+            rms = np.sqrt(np.mean(prob.last_raw**2, axis=(0, 1)))
+            rms[4:6] = np.sqrt(np.mean(rms[4:6] ** 2))                      # x, y alike
+            rms = np.maximum(rms, SIGMA_FLOOR)
+            reweight = float(np.max(np.abs(np.log(rms / sigma))))
+            sigma = rms
+            prob.inv_sigma = 1.0 / sigma
+            if moved < 1e-5 and reweight < np.log(1.2):
+                break
         sol = least_squares(prob.fun, z, jac=prob.jac, bounds=(0.0, np.inf),
-                            x_scale=phys_scale, method="trf", ftol=1e-8, xtol=1e-7,
-                            gtol=1e-8, max_nfev=max_nfev)
+                            x_scale=phys_scale, method="trf", ftol=1e-10, xtol=1e-9,
+                            gtol=1e-10, max_nfev=max_nfev)
+        moved = float(np.max(np.abs(sol.x - z) / phys_scale))
         z = sol.x
-        prob.settle(z)
-        raw = prob.simulate(prob.values(z), prob.u0)                          # (S, L, 7)
-        rms = np.sqrt(np.mean(raw**2, axis=(0, 1)))
-        rms[4:6] = np.sqrt(np.mean(rms[4:6] ** 2))                          # x, y alike
-        rms = np.maximum(rms, 1e-12)
-        change = float(np.max(np.abs(np.log(rms / sigma))))
-        sigma = rms
-        prob.inv_sigma = 1.0 / rms
-        prob._cache = None
-        if change < np.log(1.5):        # weights were right to within 50 %: done
-            break
+    prob.settle(z)
     r, jac = prob.evaluate(z)
     n_eff = prob.n_p + n_seg * (3 + len(CHANNELS))        # theta, u0, projected offsets
     dof = max(r.size - n_eff, 1)

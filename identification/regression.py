@@ -177,6 +177,12 @@ class LinearEstimate:
     sigma: tuple[float, float]
     rows: int
     held: dict[str, float] = field(default_factory=dict)
+    confounded: dict[str, str] = field(default_factory=dict)
+
+    def uncertain(self) -> list[str]:
+        """Estimated parameters flagged only because their interval is wider than the value."""
+        return [n for j, n in enumerate(PARAM_NAMES) if self.estimated[j]
+                and not self.identifiable[j] and n not in self.confounded]
 
     def as_dict(self) -> dict[str, float]:
         """Estimates by name."""
@@ -311,4 +317,6 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
         identifiable[PARAM_NAMES.index(name)] = True
     return LinearEstimate(values=values, cov=cov, ci95=ci95, estimated=estimated,
                           identifiable=identifiable, reasons=reasons, vif=vif,
-                          condition_number=cond, sigma=(sig_t, sig_r), rows=n_rows, held=held)
+                          condition_number=cond, sigma=(sig_t, sig_r), rows=n_rows, held=held,
+                          confounded={PARAM_NAMES[j]: confounded[j] for j in idx
+                                      if j in confounded})
