@@ -1,11 +1,13 @@
 """Benchmark of ``mwmr identify`` (DESIGN.md section 6) on a 60 s, 100 Hz excitation log.
 
-Run by hand: ``python bench/bench_identify.py [--noise] [--seconds 60]``. Prints the wall
-time of each stage (reading the log, linear regression, output error, validation), the
-peak Python heap (tracemalloc) and the process' peak resident memory, and the accuracy
-against the parameters the log was simulated with. The log is simulated with
-``plant_fmu.reference.simulate`` on the torque program of ``scenarios/excitation.toml``
-(not timed). Target: the whole fit under 30 s.
+Run by hand: ``python bench/bench_identify.py [--noise] [--seconds 60] [--tracemalloc]``.
+Prints the wall time of each stage (reading the log, linear regression, output error,
+validation), the process' peak resident memory (``resource.getrusage``) and the accuracy
+against the parameters the log was simulated with. ``--tracemalloc`` adds a second, untimed
+run under tracemalloc for the peak Python heap (tracemalloc slows the many small numpy
+allocations of the RK4 loop about threefold, so it is not used for the timings). The log
+is simulated with ``plant_fmu.reference.simulate`` on the torque program of
+``scenarios/excitation.toml`` (not timed). Target: the whole fit under 30 s.
 """
 
 from __future__ import annotations
@@ -61,6 +63,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--step", type=float, default=0.01)
     ap.add_argument("--noise", action="store_true", help="1 mm / 2 mrad pose noise and "
                     "4096-count encoders")
+    ap.add_argument("--tracemalloc", action="store_true", help="also measure the peak "
+                    "Python heap (separate run)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     frame = make_log(args.seconds, args.step, args.noise)
@@ -69,15 +73,19 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "log.csv"
         frame.to_csv(path, index=False, float_format="%.12g")
-        tracemalloc.start()
+        rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         t0 = time.perf_counter()
         data = load_log(path)
         t_load = time.perf_counter() - t0
         result = identify_data(data)
         total = time.perf_counter() - t0
-        _, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        peak = None
+        if args.tracemalloc:
+            tracemalloc.start()
+            identify_data(load_log(path))
+            _, peak = tracemalloc.get_traced_memory()
+            tracemalloc.stop()
     tm = result.timings
     oe = result.output_error
     print(f"load {t_load:.2f} s | linear {tm['linear_s']:.2f} s | output error "
@@ -85,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{oe.n_segments} segments x {oe.segment_samples} samples, {oe.n_substeps} RK4 "
           f"substeps/sample) | validation {tm.get('validation_s', 0.0):.2f} s | total "
           f"{total:.2f} s")
-    print(f"peak Python heap (tracemalloc) {peak / 2**20:.1f} MiB, peak RSS {rss:.0f} MiB")
+    heap = f", peak Python heap (tracemalloc) {peak / 2**20:.1f} MiB" if peak else ""
+    print(f"peak RSS {rss:.0f} MiB (before the fit {rss0:.0f} MiB){heap}")
     truth = default_values(TRUE)
     print(f"{'param':<8} {'true':>9} {'linear':>11} {'err %':>8} {'final':>11} {'err %':>8} "
           f"{'ci half %':>9}")

@@ -12,6 +12,7 @@ interpolating polynomial (``mode="interp"``) and are less accurate; the regressi
 Velocities come from the encoders, not from the pose: ``u = J_r w`` (eq. 2) is the body-frame
 wheel-driven velocity and ``v = R(phi) u`` the world-frame one. The pose includes the
 disturbance drift of eq. (23-24); the wheel angles measure the wheel-driven motion directly.
+The heading measured against the encoders' gives the yaw-rate disturbance (:func:`yaw_drift`).
 """
 
 from __future__ import annotations
@@ -126,6 +127,47 @@ def pose_rates(pose: np.ndarray, dt: float, window: int | None = None
     """
     window = window or sg_window(dt)
     return sg(pose, dt, window, 0), sg(pose, dt, window, 1)
+
+
+DRIFT_SPAN = 2.0
+"""Window [s] of the yaw-disturbance estimate (disturbances are slow, the pose is noisy)."""
+DRIFT_POLYORDER = 4
+"""Polynomial order of the yaw-disturbance estimate (follows e.g. 0.2 sin(0.3 t) to 1e-5)."""
+
+
+@dataclass(frozen=True)
+class YawDrift:
+    """Yaw-rate disturbance ``fw`` estimated from pose and encoders (eq. 23-24).
+
+    fw: (N,) estimate [rad/s]; noise: its standard deviation from the pose noise [rad/s];
+    significant: whether it stands out of that noise (RMS above 5 sd and 1e-4 rad/s).
+    """
+
+    fw: np.ndarray
+    noise: float
+    significant: bool
+
+
+def yaw_drift(theta: np.ndarray, phi: np.ndarray, dt: float, geometry: RobotParams,
+              span: float = DRIFT_SPAN) -> YawDrift:
+    """``fw = phidot - vphi``: the measured heading against the encoders' yaw.
+
+    The encoders give the wheel-driven heading exactly, ``phi_w = (r / 4a) (-theta1 +
+    theta2 - theta3 + theta4)`` (eq. 2), so ``phi - phi_w`` is the integral of the yaw
+    disturbance plus pose noise; its SG derivative over ``span`` is the estimate. A yaw
+    disturbance matters for the wheels too: it turns the body under the wheel-driven world
+    velocity ``v``, which changes ``w = F(phi) v / r``.
+    """
+    jr = body_jacobian(geometry.r, geometry.a)
+    drift = np.asarray(phi, dtype=float) - np.asarray(theta, dtype=float) @ jr[2]
+    window = sg_window(dt, span, DRIFT_POLYORDER)
+    window = min(window, len(drift) - (1 - len(drift) % 2))
+    fw = savgol_filter(drift, window, DRIFT_POLYORDER, deriv=1, delta=dt, mode="interp")
+    sigma = float(noise_std(drift[:, None], sg_window(dt))[0])
+    c1 = savgol_coeffs(window, DRIFT_POLYORDER, deriv=1, delta=dt)
+    noise = sigma * float(np.linalg.norm(c1))
+    rms = float(np.sqrt(np.mean(fw**2)))
+    return YawDrift(fw=fw, noise=noise, significant=rms > max(5.0 * noise, 1e-4))
 
 
 def world_velocity(u: np.ndarray, phi: np.ndarray) -> np.ndarray:

@@ -20,6 +20,16 @@ partial rank deficiency (e.g. a log with translation only, which leaves Jz and J
 split between m and Jw, undetermined) is reported through the verdicts.
 
 Intervals are ``estimate +- 1.96 sd`` clipped below at 0 (all parameters are >= 0).
+
+Disturbances and notes. Identification experiments have no disturbance, but a log from a
+closed-loop run may: its yaw part ``fw`` turns the body under the wheel-driven velocity and
+so changes the wheel speeds too. It is estimated from the measured heading against the
+encoders' (:func:`identification.derivatives.yaw_drift`) and, when it stands out of the
+noise, put into the regression and the simulations. The result carries notes (printed by
+:func:`format_table`, in the JSON under ``validation.notes``) for: a detected yaw
+disturbance, a pose inconsistent with the wheels (translation disturbance or slip: the pose
+then gets little weight), an output-error fit that did not improve on the linear estimate
+(the linear values are reported), and a poor validation fit of the wheel speeds.
 """
 
 from __future__ import annotations
@@ -33,8 +43,8 @@ from pathlib import Path
 import numpy as np
 
 from identification.data import MIN_SAMPLES, IdentData, IdentificationError, load_log
-from identification.derivatives import sg_window
-from identification.output_error import OEResult, fit_output_error
+from identification.derivatives import sg_window, yaw_drift
+from identification.output_error import SIGMA_FLOOR, OEResult, fit_output_error
 from identification.regression import (
     PARAM_NAMES,
     UNITS,
@@ -50,6 +60,10 @@ from plant_fmu.reference import RobotParams
 
 MIN_VALIDATION_SAMPLES = 50
 """Fewest samples of validation data (held-out tail or second log)."""
+POOR_FIT = 90.0
+"""Validation NRMSE fit [%] of the wheel speeds below which the result carries a warning."""
+POSE_DRIFT = 3.0
+"""Pose residual / pose noise level above which the pose is reported as inconsistent."""
 
 
 @dataclass
@@ -84,6 +98,7 @@ class IdentResult:
     geometry: RobotParams
     fit_samples: int
     timings: dict[str, float] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
 
     def params(self) -> RobotParams:
         """The identified robot (non-identifiable parameters at their held value)."""
@@ -165,7 +180,16 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
 
     t0 = time.perf_counter()
     window = sg_window(fit.dt)
-    reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry, window)
+    notes: list[str] = []
+    drift = yaw_drift(fit.theta, fit.pose[:, 2], fit.dt, geometry)
+    fw = drift.fw if drift.significant else None
+    if fw is not None:
+        notes.append(
+            f"yaw disturbance detected: the heading turns unlike the encoders say (RMS "
+            f"{np.sqrt(np.mean(fw**2)):.3g} rad/s, noise {drift.noise:.2g}); estimated as "
+            "phidot - vphi and included in the model (it turns the body under the "
+            "wheel-driven velocity)")
+    reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry, window, fw=fw)
     lin = fit_linear(reg, fixed=fixed, base=geometry, source=data.source, lag=window)
     timings["linear_s"] = time.perf_counter() - t0
 
@@ -183,10 +207,14 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
     final_values, final_ci = start.copy(), lin.ci95.copy()
     if refine and fitted:
         oe = fit_output_error(fit, geometry, dict(zip(PARAM_NAMES, start, strict=True)),
-                              fitted)
+                              fitted, fw=fw)
         timings["output_error_s"] = oe.wall_s
-        if np.all(np.isfinite(oe.values)) and np.all(np.isfinite(oe.ci95)):
+        if oe.improved:
             final_values, final_ci = oe.values.copy(), oe.ci95.copy()
+        else:
+            notes.append("the output-error fit did not improve on the linear estimate "
+                         f"(encoder residual {oe.theta_rms:.3g} rad vs "
+                         f"{oe.start_theta_rms:.3g} rad): linear values reported")
 
     parameters: dict[str, ParameterEstimate] = {}
     for j, name in enumerate(PARAM_NAMES):
@@ -214,13 +242,27 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
                 name, value, (max(lo, 0.0), hi), reason is None, reason,
                 linear_value=float(lin.values[j]), linear_ci95=lin_ci)
 
+    if oe is not None and oe.noise_estimate is not None:
+        pose_ratio = max(oe.sigma[c] / max(oe.noise_estimate[c], SIGMA_FLOOR)
+                         for c in ("x", "y", "phi"))
+        if pose_ratio > POSE_DRIFT:
+            notes.append(
+                f"the pose moves unlike the wheels (pose residual up to {pose_ratio:.0f} times "
+                "its noise level: a disturbance or wheel slip?); it had little weight in the "
+                "fit")
     result = IdentResult(source=data.source, parameters=parameters, linear=lin,
                          output_error=oe, validation=None, validation_note=note,
-                         geometry=geometry, fit_samples=fit.n, timings=timings)
+                         geometry=geometry, fit_samples=fit.n, timings=timings, notes=notes)
     if val is not None:
         t0 = time.perf_counter()
-        result.validation = validate(result.params(), val, note)
+        vdrift = yaw_drift(val.theta, val.pose[:, 2], val.dt, geometry)
+        result.validation = validate(result.params(), val, note,
+                                     fw=vdrift.fw if vdrift.significant else None)
         timings["validation_s"] = time.perf_counter() - t0
+        worst = min(result.validation.nrmse[f"w{i}"] for i in range(1, 5))
+        if not worst >= POOR_FIT:
+            notes.append(f"poor validation fit of the wheel speeds (NRMSE down to {worst:.1f} "
+                         "%): the identified model does not explain the held-out data well")
     return result
 
 
@@ -253,9 +295,13 @@ def result_json(result: IdentResult, plot_name: str | None = None) -> dict:
         fit["output_error"] = {"segments": oe.n_segments, "segment_samples": oe.segment_samples,
                                "rk4_substeps": oe.n_substeps, "evaluations": oe.nfev,
                                "converged": oe.success, "message": oe.message,
-                               "residual_rms": oe.sigma}
+                               "residual_rms": oe.sigma,
+                               "encoder_step_rad": oe.encoder_step,
+                               "covariance": "white residuals" if oe.encoder_step is None
+                               else "simulated encoder quantization + white pose noise"}
     val = result.validation
-    validation: dict = {"data": result.validation_note, "fit": fit}
+    validation: dict = {"data": result.validation_note, "notes": list(result.notes),
+                        "fit": fit}
     if val is not None:
         validation.update(samples=val.samples,
                           nrmse_percent={k: _num(v) for k, v in val.nrmse.items()},
@@ -309,4 +355,5 @@ def format_table(result: IdentResult) -> str:
         rows.append(f"validation ({result.validation_note}), NRMSE fit %: {fits}")
     else:
         rows.append(f"validation: {result.validation_note}")
+    rows += [f"note: {n}" for n in result.notes]
     return "\n".join(rows)

@@ -19,24 +19,35 @@ default: near wheel reversals the smooth-sign friction is stiff, see H_MAX), vec
 numpy over segments and over the parameter perturbations of a finite-difference Jacobian.
 
 Segments. Over a long horizon the pose drifts and the fit becomes ill-conditioned and
-non-convex, so the fitted part of the log is cut into segments of about ``SEGMENT_S = 2 s``,
-each re-initialized: its initial body velocity ``u0`` (3 per segment) is fitted along with
-theta (the SG estimate is only the starting value); the angle and position offsets of each
-segment are eliminated by projection (variable projection: residuals minus their segment
-means; the start heading of a segment, which rotates its displacement, is the mean of
-``phi_measured - s_phi``). All segments are simulated at once, which is also what makes the
-fit fast.
+non-convex, so the fitted part of the log is cut into segments of about ``SEGMENT_S = 2 s``
+(shorter segments lose much information: 1 s segments triple the interval widths), each
+re-initialized. A segment starts, within the first eighth of its piece of the log, where the
+slowest wheel is fastest (a start on the stiff Coulomb region w ~ 0 has an initial velocity
+the outputs hardly see). Nuisance parameters per segment are eliminated by projection
+(variable projection): the initial body velocity ``u0`` (3 per segment; the SG estimate is
+only the starting value) by a Gauss-Newton step per evaluation (Kaufman's projected
+Jacobian, see ``_Problem``), the angle and position offsets by subtracting segment means;
+the start heading, which rotates the displacement, is the mean of ``phi_measured - s_phi``.
+``least_squares`` then sees only theta (a rows x 8 Jacobian). All segments and all
+finite-difference perturbations are simulated in one batch, which is what makes it fast.
 
 Residuals and weights. The encoder angles (not SG-differentiated speeds) are fitted: they are
-the raw measurement, integrals of the wheel speeds, and their quantization noise is close to
-white, so the covariance from the Jacobian is meaningful. Each channel (theta1..4, x, y, phi)
-is divided by its noise level, first estimated from the Savitzky-Golay residual, then, after
-a first fit, by the channel's own residual RMS, and the fit is repeated (so a pose that
-drifts because of an unmodelled disturbance loses weight by itself).
+the raw measurement, integrals of the wheel speeds, with errors close to white, so the
+covariance from the Jacobian is meaningful. Each channel (theta1..4, x, y, phi) is divided
+by its noise level, first estimated from the Savitzky-Golay residual, then by the channel's
+own residual RMS after each fit (never below SIGMA_FLOOR), and the fit is repeated until
+the weights and the estimate settle (so a pose that drifts because of an unmodelled
+disturbance loses weight by itself).
 
-Covariance: ``s^2 (J^T J)^-1`` at the solution (weighted Jacobian over theta and the u0 of
-all segments; the theta block is reported), with ``s^2`` the residual variance per degree of
-freedom; 95 % intervals ``+-1.96 sd``.
+Covariance: ``s^2 (J^T J)^-1`` at the solution (Jacobian of the projected problem, i.e.
+marginalized over the segments' u0), with ``s^2`` the residual variance per degree of
+freedom; 95 % intervals ``+-1.96 sd``. When the encoder angles lie on a grid (quantized
+encoders, step detected from the data), the error is not white noise but a fixed function
+of the angle and the unknown encoder zero; the covariance is then that of the linearized
+estimate ``(J^T J)^-1 J^T e`` over simulated errors e: the fitted angles quantized with a
+random encoder zero per draw (QUANT_DRAWS draws), plus white noise for the pose. For the
+excitation log with 4096-count encoders this is 0.93-1.14 times the white-noise standard
+deviation (1.14 for m and fc4; checked against 1000 exact draws).
 """
 
 from __future__ import annotations
@@ -64,6 +75,8 @@ i.e. 1 % of the noise of a 4096-count encoder."""
 RK4_STABLE = 2.5
 """Largest ``h * lambda`` used (RK4 is stable on the real axis up to 2.78)."""
 CHANNELS = ("theta1", "theta2", "theta3", "theta4", "x", "y", "phi")
+QUANT_DRAWS = 400
+"""Simulated error draws for the covariance under encoder quantization."""
 MAX_OUTER = 5
 """Most least-squares runs (each after moving the segments' u0 and the channel weights)."""
 SIGMA_FLOOR = 1e-5
@@ -107,8 +120,12 @@ class BodySimulator:
         self.f0_r = wheel_matrix(0.0, geometry.a) / geometry.r          # w = F0 u / r
         self.f0t_r = self.f0_r.T.copy()                                   # g = F0^T Q / r
 
-    def _rates(self, y: np.ndarray, tau: np.ndarray, prm: dict[str, np.ndarray]) -> np.ndarray:
-        """Time derivative of ``y`` (6, N) for torques ``tau`` (4, N) (flattened batch)."""
+    def _rates(self, y: np.ndarray, tau: np.ndarray, prm: dict[str, np.ndarray],
+               fw: np.ndarray | None = None) -> np.ndarray:
+        """Time derivative of ``y`` (6, N) for torques ``tau`` (4, N) (flattened batch) and
+        an optional yaw-rate disturbance ``fw`` (N,), which turns the body under the
+        wheel-driven world velocity: ``udot += fw [u_y, -u_x]`` (the heading then turns at
+        ``vphi + fw``, see :meth:`simulate`)."""
         u = y[0:3]
         w = self.f0_r @ u
         q = tau - prm["D"] * w - prm["fc"] * np.tanh(w * (1.0 / self.w_eps))
@@ -119,6 +136,9 @@ class BodySimulator:
         out[1] = (g[1] - mu * u[0]) * prm["imt"]
         out[2] = g[2] * prm["ijt"]
         out[3:6] = u
+        if fw is not None:
+            out[0] += fw * u[1]
+            out[1] -= fw * u[0]
         return out
 
     def params(self, values: np.ndarray, segments: int = 1) -> dict[str, np.ndarray]:
@@ -131,12 +151,15 @@ class BodySimulator:
                 "ijt": 1.0 / np.maximum(jz + k * self.a**2, 1e-15)}
 
     def simulate(self, values: np.ndarray, u0: np.ndarray, tau: np.ndarray, dt: float,
-                 n_sub: int) -> np.ndarray:
+                 n_sub: int, fw: np.ndarray | None = None) -> np.ndarray:
         """Trajectories at the log samples.
 
         values: (B, 8) parameter sets; u0: (3, B, S) initial body velocities; tau: (L-1, 4, S)
         torques held on each log step; n_sub: RK4 substeps per log step (even, see
-        :func:`substeps`). Returns (L, 8, B, S) states ``[u, s, q]`` (s and q start at 0).
+        :func:`substeps`); fw: optional yaw-rate disturbance (L-1, S) held on each step.
+        Returns (L, 9, B, S) states ``[u, s, q, psi]``: ``s = int u`` (so ``theta - theta0 =
+        F0 s / r``), the displacement ``q = int R(psi) [u_x, u_y]`` and the heading change
+        ``psi = s_phi + int fw``, all starting at 0.
         """
         b, s = u0.shape[1], u0.shape[2]
         n = b * s
@@ -152,30 +175,41 @@ class BodySimulator:
         h = dt / n_sub
         taus = np.repeat(np.asarray(tau, dtype=float)[:, :, None, :], b, axis=2)
         taus = taus.reshape(n_steps, 4, n)
+        fws = None if fw is None else np.repeat(np.asarray(fw, dtype=float)[:, None, :], b,
+                                                axis=1).reshape(n_steps, n)
         for j in range(n_steps):
             tq = taus[j]
+            fj = None if fws is None else fws[j]
             for i in range(n_sub):
-                k1 = self._rates(y, tq, prm)
-                k2 = self._rates(y + (0.5 * h) * k1, tq, prm)
-                k3 = self._rates(y + (0.5 * h) * k2, tq, prm)
-                k4 = self._rates(y + h * k3, tq, prm)
+                k1 = self._rates(y, tq, prm, fj)
+                k2 = self._rates(y + (0.5 * h) * k1, tq, prm, fj)
+                k3 = self._rates(y + (0.5 * h) * k2, tq, prm, fj)
+                k4 = self._rates(y + h * k3, tq, prm, fj)
                 y = y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
                 if i == half - 1:
                     mid[j] = y
             out[j + 1] = y
-        q = self._displacement(out, mid, dt)
-        full = np.concatenate([out, q], axis=1)
-        return full.reshape(n_steps + 1, 8, b, s)
+        psi = out[:, 5].copy()
+        psi_mid = mid[:, 5].copy()
+        if fws is not None:               # int fw: fw is held on each step
+            turned = np.zeros((n_steps + 1, n))
+            np.cumsum(fws * dt, axis=0, out=turned[1:])
+            psi += turned
+            psi_mid += turned[:-1] + 0.5 * dt * fws
+        q = self._displacement(out, mid, psi, psi_mid, dt)
+        full = np.concatenate([out, q, psi[:, None]], axis=1)
+        return full.reshape(n_steps + 1, 9, b, s)
 
     @staticmethod
-    def _displacement(out: np.ndarray, mid: np.ndarray, dt: float) -> np.ndarray:
-        """``q = int R(s_phi) [u_x, u_y]`` at the samples by Simpson's rule (L, 2, N)."""
-        def rate(y: np.ndarray) -> np.ndarray:
-            c, s = np.cos(y[:, 5]), np.sin(y[:, 5])
+    def _displacement(out: np.ndarray, mid: np.ndarray, psi: np.ndarray, psi_mid: np.ndarray,
+                      dt: float) -> np.ndarray:
+        """``q = int R(psi) [u_x, u_y]`` at the samples by Simpson's rule (L, 2, N)."""
+        def rate(y: np.ndarray, heading: np.ndarray) -> np.ndarray:
+            c, s = np.cos(heading), np.sin(heading)
             return np.stack([c * y[:, 0] - s * y[:, 1], s * y[:, 0] + c * y[:, 1]], axis=1)
 
-        f = rate(out)
-        fm = rate(mid)
+        f = rate(out, psi)
+        fm = rate(mid, psi_mid)
         inc = dt / 6.0 * (f[:-1] + 4.0 * fm + f[1:])
         q = np.zeros((len(out), 2, out.shape[2]))
         np.cumsum(inc, axis=0, out=q[1:])
@@ -189,7 +223,11 @@ class OEResult:
     values: estimates (fixed/held ones at their value); cov: (8, 8) covariance, zero for
     parameters not fitted; ci95: (8, 2); fitted: which were fitted; sigma: per-channel
     residual RMS (CHANNELS; rad or m); cost: final weighted cost; n_segments, segment_samples,
-    n_substeps: the layout; nfev: residual evaluations; success/message from least_squares.
+    n_substeps: the layout; nfev: residual evaluations; success/message from least_squares;
+    encoder_step: detected encoder resolution [rad] (None: angles not quantized), which
+    selects the covariance under quantization (module docstring); start_theta_rms,
+    theta_rms: RMS of the encoder-angle residuals at the starting values and at the
+    solution [rad]; noise_estimate: white-noise level per channel from the SG residual.
     """
 
     values: np.ndarray
@@ -205,6 +243,35 @@ class OEResult:
     success: bool
     message: str
     wall_s: float
+    encoder_step: float | None = None
+    start_theta_rms: float = float("nan")
+    theta_rms: float = float("nan")
+    noise_estimate: dict[str, float] | None = None
+
+    @property
+    def improved(self) -> bool:
+        """Whether the fit reduced the encoder-angle residual of the starting values."""
+        return bool(np.isfinite(self.theta_rms) and self.theta_rms <= self.start_theta_rms
+                    and np.all(np.isfinite(self.values)) and np.all(np.isfinite(self.cov)))
+
+
+def quantization_step(theta: np.ndarray, tol: float = 1e-3) -> float | None:
+    """The encoder resolution [rad] if the angles (N, 4) lie on a uniform grid, else None.
+
+    The step is the smallest non-zero angle change (a wheel passing through zero speed moves
+    single counts); the angles count as quantized when every ``(theta - theta_0) / q`` is
+    within ``tol`` of an integer.
+    """
+    d = np.abs(np.diff(theta, axis=0))
+    d = d[d > 1e-9]
+    if d.size == 0:
+        return None
+    q = float(d.min())
+    q = float(np.median(d[d < 1.5 * q]))
+    k = (theta - theta[0]) / q
+    if np.max(np.abs(k - np.round(k))) > tol:
+        return None
+    return q
 
 
 def segment_starts(w: np.ndarray, dt: float, segment_s: float = SEGMENT_S,
@@ -246,7 +313,8 @@ class _Problem:
 
     def __init__(self, data: IdentData, geometry: RobotParams, base: np.ndarray,
                  fitted: np.ndarray, starts: np.ndarray, seg_len: int, n_sub: int,
-                 u0: np.ndarray, phys_scale: np.ndarray, inv_sigma: np.ndarray) -> None:
+                 u0: np.ndarray, phys_scale: np.ndarray, inv_sigma: np.ndarray,
+                 fw: np.ndarray | None = None) -> None:
         self.sim = BodySimulator(geometry)
         self.base = base.copy()
         self.fitted = np.flatnonzero(fitted)
@@ -257,6 +325,10 @@ class _Problem:
         self.tau = np.transpose(data.tau[idx[:, :-1]], (1, 2, 0))                 # (L-1, 4, S)
         self.theta = np.transpose(data.theta[idx], (1, 2, 0))                     # (L, 4, S)
         self.pose = np.transpose(data.pose[idx], (1, 2, 0))                       # (L, 3, S)
+        self.fw = None
+        if fw is not None:                  # held on each step: mean of its end values
+            fw = np.asarray(fw, dtype=float)
+            self.fw = (0.5 * (fw[idx[:, :-1]] + fw[idx[:, 1:]])).T                # (L-1, S)
         self.f0_r = wheel_matrix(0.0, geometry.a) / geometry.r
         self.u0 = np.array(u0, dtype=float).T.copy()                              # (3, S)
         self.u_scale = np.maximum(np.sqrt(np.mean(self.u0**2, axis=1)), 1e-3)
@@ -273,11 +345,11 @@ class _Problem:
         return values
 
     def raw_residuals(self, states: np.ndarray) -> np.ndarray:
-        """Unweighted residuals (B, S, L, 7) from states (L, 8, B, S)."""
+        """Unweighted residuals (B, S, L, 7) from states (L, 9, B, S)."""
         th_sim = np.einsum("ij,ljbs->libs", self.f0_r, states[:, 3:6])      # (L, 4, B, S)
         e_th = self.theta[:, :, None, :] - th_sim
         e_th -= e_th.mean(axis=0)
-        psi = states[:, 5]                                                 # (L, B, S)
+        psi = states[:, 8]                                                 # (L, B, S)
         e_phi = self.pose[:, None, 2, :] - psi
         phi0 = e_phi.mean(axis=0)                                          # (B, S)
         e_phi = e_phi - phi0
@@ -293,7 +365,7 @@ class _Problem:
     def simulate(self, values: np.ndarray, u0: np.ndarray) -> np.ndarray:
         """Raw residuals (S, L, 7) of one parameter set."""
         states = self.sim.simulate(values[None], u0[:, None, :], self.tau, self.dt,
-                                   self.n_sub)
+                                   self.n_sub, self.fw)
         return self.raw_residuals(states)[0]
 
     def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -312,7 +384,7 @@ class _Problem:
         u0b = np.repeat(u0[:, None, :], nb, axis=1)                       # (3, B, S)
         for c in range(3):
             u0b[c, 1 + self.n_p + c] += hu[c]
-        states = self.sim.simulate(batch, u0b, self.tau, self.dt, self.n_sub)
+        states = self.sim.simulate(batch, u0b, self.tau, self.dt, self.n_sub, self.fw)
         raw = self.raw_residuals(states)
         self.last_raw = raw[0]
         e = (raw * self.inv_sigma).reshape(nb, self.S, -1)
@@ -335,6 +407,27 @@ class _Problem:
         self._cache = (z.copy(), *out)
         return out
 
+    def quantization_scores(self, q: float, sigma: np.ndarray, draws: int,
+                            rng: np.random.Generator) -> np.ndarray:
+        """``J^T e_b`` (draws, n_p) for simulated measurement errors ``e_b`` at the fit.
+
+        Encoder channels: ``e = q round((theta_fit + c) / q) - (theta_fit + c)`` with a
+        random phase c per wheel and draw (the unknown zero of each encoder), plus white
+        noise for any residual variance beyond ``q^2 / 12``; pose channels: white noise of
+        the residual RMS. Uses the projected Jacobian of the last :meth:`evaluate`.
+        """
+        jac = self._cache[2].reshape(self.S, self.L, len(CHANNELS), self.n_p)
+        theta_fit = np.transpose(self.theta, (2, 0, 1)) - self.last_raw[..., :4]  # (S, L, 4)
+        extra = np.sqrt(np.maximum(sigma[:4] ** 2 - q**2 / 12.0, 0.0))
+        out = np.empty((draws, self.n_p))
+        for b in range(draws):
+            th = theta_fit + rng.uniform(0.0, q, 4)
+            e = np.empty((self.S, self.L, len(CHANNELS)))
+            e[..., :4] = q * np.round(th / q) - th + extra * rng.standard_normal(th.shape)
+            e[..., 4:] = sigma[4:] * rng.standard_normal((self.S, self.L, 3))
+            out[b] = np.einsum("slcp,slc->p", jac, e * self.inv_sigma)
+        return out
+
     def fun(self, z: np.ndarray) -> np.ndarray:
         return self.evaluate(z)[0]
 
@@ -346,7 +439,7 @@ class _Problem:
         remove is below ``tol`` of the cost."""
         for _ in range(max_iter):
             self._cache = None
-            self.evaluate(z)
+            self.last_eval = self.evaluate(z)
             self.u0 = self.u0_next
             if self.last_gain <= tol * self.last_cost:
                 break
@@ -355,9 +448,10 @@ class _Problem:
 
 def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str, float],
                      fitted: Sequence[str], *, segment_s: float = SEGMENT_S,
-                     max_nfev: int = 30) -> OEResult:
+                     max_nfev: int = 30, fw: np.ndarray | None = None) -> OEResult:
     """Refine ``start`` (all 8 parameters by name) by output error; fit the names in
-    ``fitted``, hold the others at their ``start`` value. See the module docstring."""
+    ``fitted``, hold the others at their ``start`` value; ``fw``: estimated yaw-rate
+    disturbance at the samples, if any. See the module docstring."""
     t0 = time.perf_counter()
     values0 = np.array([float(start[n]) for n in PARAM_NAMES])
     fit_mask = np.array([n in fitted for n in PARAM_NAMES])
@@ -370,19 +464,28 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
     typical = np.array([1.0, 0.1, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-2])
     phys_scale = np.maximum(np.abs(values0), typical)[fit_mask]
     noise = np.concatenate([noise_std(data.theta, window), noise_std(data.pose, window)])
+    # first fit on the encoders alone: the pose may drift with a disturbance the wheels do
+    # not feel, and must not pull the first estimate; it enters with the weight of its own
+    # residual from the second fit on
+    sigma = np.maximum(noise, SIGMA_FLOOR)
+    sigma[4:] = np.inf
     prob = _Problem(data, geometry, values0, fit_mask, starts, seg_len, n_sub,
-                    u0=u_sg[starts], phys_scale=phys_scale,
-                    inv_sigma=1.0 / np.maximum(noise, SIGMA_FLOOR))
+                    u0=u_sg[starts], phys_scale=phys_scale, inv_sigma=1.0 / sigma, fw=fw)
     z = values0[fit_mask]
     sol = None
-    sigma = np.maximum(noise, SIGMA_FLOOR)
+    moved = np.inf
+    settled = False
     for it in range(MAX_OUTER):
         prob.settle(z)                              # u0 at their optimum for this z
-        if it:
+        settled = True
+        if it == 0:
+            start_rms = float(np.sqrt(np.mean(prob.last_raw[..., :4] ** 2)))
+        else:
             rms = np.sqrt(np.mean(prob.last_raw**2, axis=(0, 1)))
             rms[4:6] = np.sqrt(np.mean(rms[4:6] ** 2))                      # x, y alike
             rms = np.maximum(rms, SIGMA_FLOOR)
-            reweight = float(np.max(np.abs(np.log(rms / sigma))))
+            with np.errstate(divide="ignore"):
+                reweight = float(np.max(np.abs(np.log(rms / sigma))))
             sigma = rms
             prob.inv_sigma = 1.0 / sigma
             if moved < 1e-5 and reweight < np.log(1.2):
@@ -392,12 +495,20 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
                             gtol=1e-10, max_nfev=max_nfev)
         moved = float(np.max(np.abs(sol.x - z) / phys_scale))
         z = sol.x
-    prob.settle(z)
-    r, jac = prob.evaluate(z)
+        settled = False
+    if not settled:
+        prob.settle(z)
+    r, jac = prob.last_eval                         # projected, at z with settled u0
+    prob._cache = (z.copy(), r, jac)
     n_eff = prob.n_p + n_seg * (3 + len(CHANNELS))        # theta, u0, projected offsets
     dof = max(r.size - n_eff, 1)
     s2 = float(r @ r) / dof
-    cov_p = s2 * np.linalg.pinv(jac.T @ jac)
+    jtj_inv = np.linalg.pinv(jac.T @ jac)
+    cov_p = s2 * jtj_inv
+    q = quantization_step(data.theta)
+    if q is not None:
+        scores = prob.quantization_scores(q, sigma, QUANT_DRAWS, np.random.default_rng(0))
+        cov_p = jtj_inv @ (scores.T @ scores / QUANT_DRAWS) @ jtj_inv
     values = prob.values(z)
     cov = np.zeros((8, 8))
     cov[np.ix_(prob.fitted, prob.fitted)] = cov_p
@@ -407,4 +518,7 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
                     fitted=fit_mask, sigma=dict(zip(CHANNELS, map(float, sigma), strict=True)),
                     cost=float(0.5 * r @ r), n_segments=n_seg, segment_samples=seg_len,
                     n_substeps=n_sub, nfev=prob.n_eval, success=bool(sol.success),
+                    encoder_step=q, start_theta_rms=start_rms,
+                    noise_estimate=dict(zip(CHANNELS, map(float, noise), strict=True)),
+                    theta_rms=float(np.sqrt(np.mean(prob.last_raw[..., :4] ** 2))),
                     message=str(sol.message), wall_s=time.perf_counter() - t0)

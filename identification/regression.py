@@ -18,10 +18,12 @@ regressor; everything comes from the encoders through ``u = J_r w`` (body veloci
 * ``Jw``: ``(4/r^2) [udot_x, udot_y, a^2 vphidot]`` (the wheels' own acceleration),
 * ``D_theta``: ``(1/r) F0^T w``; ``fc_i``: ``(1/r) F0^T e_i tanh(w_i / w_eps)``.
 
+(with a yaw disturbance ``fw`` the body turns at ``vphi + fw``: see :func:`build_regressor`).
 ``m`` and ``Jw`` differ only by the centripetal term ``vphi x u``, ``Jz`` and ``Jw`` only by
 the translation rows: Jw needs rotation combined with translation. The rotation rows are
 divided by ``a`` (N m -> N) and each row type is weighted by the inverse of its residual
-standard deviation (two passes). Columns are scaled to unit norm, the bounded problem
+standard deviation (two passes; the two weights differ by at most a factor 10).
+Columns are scaled to unit norm, the bounded problem
 ``theta >= 0`` is solved with ``scipy.optimize.lsq_linear``.
 
 Covariance: the residuals are correlated over the Savitzky-Golay window, so the plain
@@ -47,7 +49,7 @@ from scipy.optimize import lsq_linear
 
 from identification.data import IdentificationError
 from identification.derivatives import acceleration_kernel, sg_window, wheel_kinematics
-from plant_fmu.reference import RobotParams, body_jacobian, wheel_matrix
+from plant_fmu.reference import RobotParams, wheel_matrix
 
 PARAM_NAMES = ("m", "Jz", "Jw", "D_theta", "fc1", "fc2", "fc3", "fc4")
 UNITS = {"m": "kg", "Jz": "kg m^2", "Jw": "kg m^2", "D_theta": "N m s/rad", "fc1": "N m",
@@ -55,6 +57,9 @@ UNITS = {"m": "kg", "Jz": "kg m^2", "Jw": "kg m^2", "D_theta": "N m s/rad", "fc1
 VIF_MAX = 1e6
 """Largest accepted variance inflation factor: above it the part of a column independent of
 the others is below 0.1 % of its norm, at the level of sampling and integration errors."""
+HOLD_ORDER = ("Jw", "Jz", "fc4", "fc3", "fc2", "fc1", "D_theta", "m")
+"""Which of several mutually dependent parameters is held at its default: the wheel inertia
+first (it has the smallest effect on the motion), the mass last."""
 EXCITATION_MIN = 1e-6
 """A column whose term (at the default parameter value) is below this fraction of the
 generalized force is not excited."""
@@ -93,7 +98,8 @@ def _windows(x: np.ndarray, length: int, count: int, step: int = 1) -> np.ndarra
 
 
 def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
-                    window: int | None = None, fine: int = 8) -> Regressor:
+                    window: int | None = None, fine: int = 8,
+                    fw: np.ndarray | None = None) -> Regressor:
     """The body-frame rows of DESIGN.md section 6 at every sample a full window from the ends.
 
     Consistent filtering: the SG second derivative of the encoder angles is exactly the
@@ -108,6 +114,11 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     * centripetal term ``vphi x u``: trapezoid-exact for linear interpolation of SG speeds;
     * Coulomb terms ``tanh(w_i / w_eps)``: on a grid ``fine`` times finer than the log, with
       the SG speeds interpolated linearly, so reversals between samples are resolved.
+
+    fw: yaw-rate disturbance (N,) if the log has one (:func:`~identification.derivatives.
+    yaw_drift`): the body then turns at ``phidot = vphi + fw``, so the world acceleration of
+    the m column is ``udot + phidot S u`` and the Jw column gains ``fw S u``
+    (``S u = [-u_y, u_x]``).
     """
     theta = np.asarray(theta, dtype=float)
     tau = np.asarray(tau, dtype=float)
@@ -118,7 +129,6 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     samples = np.arange(half, n - half)
     r, a = geometry.r, geometry.a
     f0 = wheel_matrix(0.0, a)                      # F(phi) = F0 R(phi)^T
-    jr = body_jacobian(r, a)
     g = acceleration_kernel(window, dt)
     gp = np.concatenate([[0.0], g, [0.0]])
     w_smooth = dt / 6.0 * (gp[:-2] + 4.0 * gp[1:-1] + gp[2:])     # for sampled smooth terms
@@ -127,8 +137,10 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
 
     acc = kin.udot[samples]                                          # = int g udot
     u = kin.u
-    centripetal = np.column_stack([-u[:, 2] * u[:, 1], u[:, 2] * u[:, 0]])
-    cen = _windows(centripetal, window, count) @ w_smooth            # (count, 2)
+    su = np.column_stack([-u[:, 1], u[:, 0]])                        # S u
+    fw_s = np.zeros(n) if fw is None else np.asarray(fw, dtype=float)
+    cen = _windows((u[:, 2] + fw_s)[:, None] * su, window, count) @ w_smooth   # (count, 2)
+    cen_w = _windows(fw_s[:, None] * su, window, count) @ w_smooth
     visc = _windows(theta, window, count) @ w_theta                  # (count, 4): int g w
     tq = _windows(tau, window - 1, count) @ w_zoh                    # (count, 4): int g tau
     frac = np.arange(fine) / fine
@@ -143,15 +155,14 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     A[:, 0, 0] = acc[:, 0] + cen[:, 0]
     A[:, 1, 0] = acc[:, 1] + cen[:, 1]
     A[:, 2, 1] = acc[:, 2]
-    A[:, 0, 2] = 4.0 / r**2 * acc[:, 0]
-    A[:, 1, 2] = 4.0 / r**2 * acc[:, 1]
+    A[:, 0, 2] = 4.0 / r**2 * (acc[:, 0] + cen_w[:, 0])
+    A[:, 1, 2] = 4.0 / r**2 * (acc[:, 1] + cen_w[:, 1])
     A[:, 2, 2] = 4.0 * a**2 / r**2 * acc[:, 2]
     A[:, :, 3] = visc @ f0 / r
     A[:, :, 4:8] = f0.T[None, :, :] * coul[:, None, :] / r
     b = tq @ f0 / r
     A[:, 2, :] /= a                                # yaw rows in N like the others
     b[:, 2] /= a
-    del jr
     return Regressor(A=A.reshape(3 * count, 8), b=b.reshape(3 * count), samples=samples)
 
 
@@ -261,7 +272,8 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
     cond, vif = 1.0, np.full(8, np.nan)
     sol = np.zeros(8)
     for _pass in range(2):
-        # drop nearly dependent columns one at a time until every VIF is acceptable
+        # hold nearly dependent columns one at a time until every VIF is acceptable: of
+        # the columns in the weakest direction, the one first in HOLD_ORDER
         while True:
             idx = np.flatnonzero(estimated)
             Aw = A[:, idx] * weights[:, None]
@@ -269,17 +281,23 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
             cond, v, weak = collinearity(Aw / scale)
             if v.max() <= VIF_MAX or len(idx) == 1:
                 break
-            worst = idx[int(np.argmax(v))]
-            partners = [PARAM_NAMES[idx[i]] for i in np.flatnonzero(np.abs(weak) >= 0.1
-                        * np.abs(weak).max()) if idx[i] != worst]
-            estimated[worst] = False
-            held[PARAM_NAMES[worst]] = defaults[worst]
+            involved = {PARAM_NAMES[idx[i]] for i in
+                        np.flatnonzero(np.abs(weak) >= 0.1 * np.abs(weak).max())}
+            name = next(n for n in HOLD_ORDER if n in involved)
+            j = PARAM_NAMES.index(name)
+            rest = idx[idx != j]
+            Ar = A[:, rest] * weights[:, None]
+            _, v_rest, _ = collinearity(Ar / np.linalg.norm(Ar, axis=0))
+            before = dict(zip(idx, v, strict=True))
+            partners = [PARAM_NAMES[k] for k, vk in zip(rest, v_rest, strict=True)
+                        if before[k] > VIF_MAX >= vk]
+            estimated[j] = False
+            held[name] = defaults[j]
             with_ = ", ".join(partners) if partners else "the other columns"
-            reasons[PARAM_NAMES[worst]] = (
-                f"column nearly dependent on {with_} (VIF {v.max():.3g}); held at the "
-                f"default {defaults[worst]:g} for the fit")
+            reasons[name] = (f"column nearly dependent on {with_} (VIF {before[j]:.3g}); "
+                             f"held at the default {defaults[j]:g} for the fit")
             for p in partners:
-                confounded.setdefault(PARAM_NAMES.index(p), PARAM_NAMES[worst])
+                confounded.setdefault(PARAM_NAMES.index(p), name)
         idx = np.flatnonzero(estimated)
         rhs = b - A[:, ~estimated] @ values[~estimated]
         Aw = A[:, idx] * weights[:, None]
@@ -291,7 +309,9 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
         e = rhs - A[:, idx] @ sol[idx]
         sig_t = float(np.sqrt(np.mean(e[row_kind == 0] ** 2)))
         sig_r = float(np.sqrt(np.mean(e[row_kind == 1] ** 2)))
-        floor = 1e-12 * bnorm / np.sqrt(n_rows)
+        # a row type fitted (almost) exactly, e.g. the yaw rows of a log without rotation,
+        # must not swamp the other: weights differ by at most a factor 10
+        floor = max(0.1 * max(sig_t, sig_r), 1e-12 * bnorm / np.sqrt(n_rows))
         weights = np.where(row_kind == 0, 1.0 / max(sig_t, floor), 1.0 / max(sig_r, floor))
     vif = np.full(8, np.nan)
     vif[idx] = v

@@ -58,11 +58,14 @@ class ValidationResult:
 
 
 def free_run(params: RobotParams, data: IdentData, start: int,
-             n_sub: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+             n_sub: int | None = None, fw: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
     """Simulate ``params`` with the torques of ``data`` from sample ``start`` on.
 
     Returns (simulated, measured), each (N - start, 7) in CHANNELS order; the initial state
-    comes from the SG-smoothed encoder speeds and pose at ``start``.
+    comes from the SG-smoothed encoder speeds and pose at ``start``; fw: estimated yaw-rate
+    disturbance at the samples of ``data``, if any (the translation disturbance is unknown,
+    so a disturbed pose drifts away from the free run).
     """
     window = sg_window(data.dt)
     w_meas = sg(data.theta, data.dt, window, 1)
@@ -72,23 +75,27 @@ def free_run(params: RobotParams, data: IdentData, start: int,
     if n_sub is None:
         n_sub = substeps(data.dt, dict(zip(PARAM_NAMES, values, strict=True)), params)
     sim = BodySimulator(params)
+    fw_steps = None
+    if fw is not None:
+        fw_steps = (0.5 * (fw[start:-1] + fw[start + 1:]))[:, None]
     states = sim.simulate(values[None], u0[:, None, None], data.tau[start:-1, :, None],
-                          data.dt, n_sub)[:, :, 0, 0]                     # (N, 8)
+                          data.dt, n_sub, fw_steps)[:, :, 0, 0]           # (N, 9)
     w_sim = states[:, 0:3] @ sim.f0_r.T
     phi0 = pose_s[start, 2]
     c, s = np.cos(phi0), np.sin(phi0)
     x = pose_s[start, 0] + c * states[:, 6] - s * states[:, 7]
     y = pose_s[start, 1] + s * states[:, 6] + c * states[:, 7]
-    phi = phi0 + states[:, 5]
+    phi = phi0 + states[:, 8]
     simulated = np.column_stack([w_sim, x, y, phi])
     measured = np.column_stack([w_meas[start:], data.pose[start:]])
     return simulated, measured
 
 
-def validate(params: RobotParams, data: IdentData, description: str) -> ValidationResult:
-    """Free-run fit of ``params`` on ``data`` (module docstring)."""
+def validate(params: RobotParams, data: IdentData, description: str,
+             fw: np.ndarray | None = None) -> ValidationResult:
+    """Free-run fit of ``params`` on ``data`` (module docstring); fw as for free_run."""
     start = sg_window(data.dt) // 2
-    simulated, measured = free_run(params, data, start)
+    simulated, measured = free_run(params, data, start, fw=fw)
     fits = {name: nrmse(measured[:, i], simulated[:, i]) for i, name in enumerate(CHANNELS)}
     return ValidationResult(description=description, time=data.time[start:],
                             measured=measured, simulated=simulated, nrmse=fits)

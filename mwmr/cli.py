@@ -24,12 +24,19 @@ def _scenario(args: argparse.Namespace):
 
 
 def _params(args: argparse.Namespace, scenario):
-    """The controller's model: the plant's parameters, overridden by ``--params FILE``."""
+    """The controller's model: the plant's parameters; with ``--params FILE``, the file's
+    values over the nominal robot of DESIGN.md (geometry from the scenario)."""
+    from dataclasses import replace
+
     from mwmr.params import load_params
     from plant_fmu.reference import RobotParams
 
     true = RobotParams.from_fmu_names(scenario.plant.fmu_start_values())
-    return load_params(Path(args.params), true) if args.params else true
+    if not args.params:
+        return true
+    nominal = replace(RobotParams(), r=true.r, L=true.L, l=true.l, w_eps=true.w_eps,
+                      model_variant=true.model_variant)
+    return load_params(Path(args.params), nominal)
 
 
 def cmd_build_fmu(args: argparse.Namespace) -> int:

@@ -1,10 +1,9 @@
-"""Identification (DESIGN.md section 6): accuracy on simulated logs, verdicts, bad logs, files.
+"""Identification (DESIGN.md section 6): accuracy, verdicts, bad logs, files, closed loop.
 
-Logs are generated here with ``plant_fmu.reference.simulate`` on the torque program of
-``scenarios/excitation.toml`` (:func:`simulate_log` + :func:`make_log`). To use logs of the
-real FMU instead, replace :func:`simulate_log` by ``controller.master.run_scenario(...,
-controller="open-loop")`` with ``[sensors]`` noise; the rest of the file takes any DataFrame
-with the log columns.
+The accuracy tests identify from logs of the real FMU: ``scenarios/excitation.toml`` played
+open loop by the co-simulation master (:func:`fmu_log`), with the scenario's ``[sensors]``
+noise and encoder quantization. Tests of the equations themselves use logs integrated with
+``plant_fmu.reference.simulate`` (:func:`simulate_log` + :func:`make_log`).
 """
 
 from __future__ import annotations
@@ -19,12 +18,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from controller.master import run_scenario
 from identification.data import IdentificationError, from_frame, load_log
 from identification.derivatives import acceleration_kernel, sg, sg_window, wheel_kinematics
 from identification.identify import format_table, identify, write_results
 from identification.output_error import BodySimulator
 from identification.regression import PARAM_NAMES, build_regressor, default_values
 from identification.validate import nrmse
+from mwmr.cli import main
 from mwmr.params import load_params
 from plant_fmu.reference import (
     RobotParams,
@@ -55,13 +56,14 @@ def excitation_torques(times: np.ndarray) -> np.ndarray:
     return np.clip(tau, -TORQUE_LIMIT, TORQUE_LIMIT)
 
 
-def simulate_log(params: RobotParams, tau: np.ndarray, step: float) -> tuple[np.ndarray,
-                                                                           np.ndarray]:
-    """Times (N,) and plant states (N, 10) for torques (N, 4); row k's torque acts on
-    [t_k, t_k+1) (the last row's torque is logged but acts after the log ends)."""
+def simulate_log(params: RobotParams, tau: np.ndarray, step: float,
+                 disturbance: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Times (N,) and plant states (N, 10) for torques (N, 4) and an optional body-frame
+    disturbance (N, 3); row k's inputs act on [t_k, t_k+1) (the last row's are logged but act
+    after the log ends)."""
     times = np.arange(len(tau)) * step
-    states = simulate(params, times, tau[:-1], np.zeros((len(tau) - 1, 3)), np.zeros(10),
-                      rtol=1e-10, atol=1e-12)
+    f = np.zeros((len(tau), 3)) if disturbance is None else disturbance
+    states = simulate(params, times, tau[:-1], f[:-1], np.zeros(10), rtol=1e-10, atol=1e-12)
     return times, states
 
 
@@ -102,18 +104,27 @@ def excitation_run():
     return times, tau, states
 
 
-@pytest.fixture(scope="module")
-def clean_result(excitation_run, tmp_path_factory):
-    path = write_log(make_log(*excitation_run, TRUE),
-                     tmp_path_factory.mktemp("clean") / "log.csv")
-    return identify(path)
+TRUE_PLANT = [f"plant.{k}={v}" for k, v in TRUE.fmu_start_values().items()
+              if k in ("m", "Jz", "Jw", "D_theta", "fc1", "fc2", "fc3", "fc4")]
+NOISY_SENSORS = ["sensors.pose_noise=[0.001, 0.001, 0.002]", "sensors.encoder_counts=4096"]
+
+
+def fmu_log(out: Path, overrides: list[str] = ()) -> Path:
+    """The excitation experiment on the TRUE robot, co-simulated with the real FMU."""
+    scenario = load_scenario(SCENARIO_DIR / "excitation.toml", [*TRUE_PLANT, *overrides])
+    run_scenario(scenario, "open-loop", out, progress=False)
+    return out / "log.csv"
 
 
 @pytest.fixture(scope="module")
-def noisy_log(excitation_run, tmp_path_factory):
-    frame = make_log(*excitation_run, TRUE, pose_noise=(1e-3, 1e-3, 2e-3),
-                     encoder_counts=4096, seed=0)
-    return write_log(frame, tmp_path_factory.mktemp("noisy") / "log.csv"), frame
+def clean_result(tmp_path_factory):
+    return identify(fmu_log(tmp_path_factory.mktemp("clean")))
+
+
+@pytest.fixture(scope="module")
+def noisy_log(tmp_path_factory):
+    path = fmu_log(tmp_path_factory.mktemp("noisy"), NOISY_SENSORS)
+    return path, pd.read_csv(path)
 
 
 @pytest.fixture(scope="module")
@@ -206,7 +217,7 @@ def test_body_simulator_matches_reference():
                            n_sub)[:, :, 0, 0]
         theta = out[:, 3:6] @ (wheel_matrix(0.0, p.a) / p.r).T
         errors.append(np.abs(theta - ref[:, 6:10]).max())
-        assert np.allclose(out[:, 5] + 0.3, ref[:, 2], atol=10 * errors[-1])
+        assert np.allclose(out[:, 8] + 0.3, ref[:, 2], atol=10 * errors[-1])
     assert errors[1] < 1e-5 and errors[1] < errors[0] / 8      # converges at 4th order
 
 
@@ -219,6 +230,7 @@ def test_noise_free_log_within_one_percent(clean_result):
         assert p.value == pytest.approx(truth(name), rel=0.01), name
     assert clean_result.output_error is not None and clean_result.output_error.success
     assert all(v > 99.0 for v in clean_result.validation.nrmse.values())
+    assert clean_result.notes == []
 
 
 def test_noisy_log_accuracy_and_intervals(noisy_result):
@@ -234,13 +246,14 @@ def test_noisy_log_accuracy_and_intervals(noisy_result):
     assert (not jw.identifiable) or jw.value == pytest.approx(truth("Jw"), rel=0.25)
     if jw.identifiable:
         assert jw.ci95[0] <= truth("Jw") <= jw.ci95[1]
+    assert noisy_result.notes == []          # no disturbance detected, no poor fit
     fits = noisy_result.validation.nrmse
     assert min(fits[f"w{i}"] for i in range(1, 5)) > 95.0
     assert min(fits[k] for k in ("x", "y", "phi")) > 90.0
 
 
 def test_fix_holds_parameter(noisy_log):
-    frame = noisy_log[1].iloc[:3000]
+    frame = noisy_log[1].iloc[:2000]
     res = identify(write_log(frame, noisy_log[0].with_name("short.csv")),
                    fix={"Jw": 0.004})
     jw = res.parameters["Jw"]
@@ -269,6 +282,23 @@ def test_translation_only_is_flagged(tmp_path):
     assert p["D_theta"].value == pytest.approx(truth("D_theta"), rel=0.10)
     text = format_table(res)
     assert "Jz" in text and "no (" in text
+
+
+def test_yaw_disturbance_is_estimated_and_modelled(tmp_path):
+    """A yaw disturbance turns the body under the wheel-driven velocity, so it changes the
+    wheel speeds too; it is estimated from heading vs encoders and put into the model."""
+    step = 0.01
+    t = np.arange(1200) * step
+    tau = excitation_torques(t)
+    f = np.column_stack([0.1 + 0 * t, 0.05 * np.sin(0.2 * t), 0.2 * np.sin(0.3 * t) + 0.1])
+    times, states = simulate_log(TRUE, tau, step, f)
+    frame = make_log(times, tau, states, TRUE)
+    res = identify(write_log(frame, tmp_path / "dist.csv"))
+    assert any("yaw disturbance detected" in n for n in res.notes)
+    for name, p in res.parameters.items():
+        assert p.identifiable, (name, p.reason)
+        assert p.value == pytest.approx(truth(name), rel=0.01), name
+    assert min(res.validation.nrmse[f"w{i}"] for i in range(1, 5)) > 99.0
 
 
 # --------------------------------------------------------------------------- bad logs
@@ -389,3 +419,43 @@ def test_sg_window_from_rate():
     assert sg_window(0.01) == 15 and sg_window(0.1) == 5 and sg_window(0.001) % 2 == 1
     kin = wheel_kinematics(np.outer(np.arange(100) * 0.01, np.ones(4)), 0.01, TRUE)
     assert np.allclose(kin.w, 1.0) and np.allclose(kin.wdot, 0.0, atol=1e-9)
+
+
+def test_quantization_step_detection(noisy_log, excitation_run):
+    from identification.output_error import quantization_step
+
+    frame = noisy_log[1]
+    theta = frame[[f"theta{i}" for i in range(1, 5)]].to_numpy()
+    assert quantization_step(theta) == pytest.approx(2 * np.pi / 4096, rel=1e-9)
+    assert quantization_step(excitation_run[2][:, 6:10]) is None
+
+
+# --------------------------------------------------------------------------- closing the loop
+
+
+def test_identified_parameters_track_like_true_ones(noisy_log, tmp_path):
+    """SMO-HETMPC on the lemniscate, plant = TRUE robot; the controller's model from
+    ``mwmr identify`` (noisy log) against one with the true parameters: IAE within 10 %."""
+    params_json = tmp_path / "id" / "params.json"
+    assert main(["identify", str(noisy_log[0]), "--out", str(params_json)]) == 0
+    scenario = load_scenario(SCENARIO_DIR / "lemniscate.toml", TRUE_PLANT)
+    identified = load_params(params_json.with_suffix(".toml"), RobotParams())
+    with_true = run_scenario(scenario, "smo-hetmpc", params=TRUE, progress=False).metrics
+    with_id = run_scenario(scenario, "smo-hetmpc", params=identified, progress=False).metrics
+    for axis in ("x", "y"):
+        assert with_id["iae"][axis] == pytest.approx(with_true["iae"][axis], rel=0.10), axis
+
+
+@pytest.mark.parametrize("edit, reason", [
+    (lambda f: f.drop(columns=["theta3"]), "theta3"),
+    (lambda f: f.assign(tau2=f.tau2.where(f.index != 50, np.nan)), "tau2"),
+    (lambda f: f.assign(time=f.time[::-1].to_numpy()), "time"),
+    (lambda f: f.iloc[:20], "samples"),
+    (lambda f: f.assign(tau1=0.0, tau2=0.0, tau3=0.0, tau4=0.0), "excit"),
+])
+def test_bad_logs_exit_2(noisy_log, tmp_path, capsys, edit, reason):
+    bad = write_log(edit(noisy_log[1]), tmp_path / "bad.csv")
+    assert main(["identify", str(bad), "--out", str(tmp_path / "o.json")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.csv" in err and reason in err.lower(), err
+    assert not (tmp_path / "o.json").exists()
