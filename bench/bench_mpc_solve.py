@@ -24,17 +24,13 @@ from scipy.integrate import solve_ivp
 from controller.model import discretize, linearize
 from controller.mpc import MPC, MPCSettings
 from plant_fmu.reference import RobotParams, coulomb, state_derivative, wheel_matrix
+from scenarios.loader import load_scenario, scenario_path
 
 TAU_MAX = 2.0
 
 
-def lemniscate(t: np.ndarray | float) -> np.ndarray:
-    """Eq. (34) and its time derivative: rows [x, y, phi, vx, vy, vphi]."""
-    t = np.asarray(t, dtype=float)
-    return np.stack([
-        3.0 * np.cos(0.1 * t), np.sin(0.2 * t), np.pi / 2 * np.sin(0.1 * t),
-        -0.3 * np.sin(0.1 * t), 0.2 * np.cos(0.2 * t), np.pi / 20 * np.cos(0.1 * t),
-    ], axis=-1)
+#: eq. (34) and its time derivative, rows [x, y, phi, vx, vy, vphi], from the scenario file
+lemniscate = load_scenario(scenario_path("lemniscate")).reference.state
 
 
 def closed_loop(params: RobotParams, settings: MPCSettings, solves: int) -> dict[str, object]:

@@ -56,8 +56,9 @@ def world_velocity(phi: float, w: np.ndarray, p: RobotParams) -> np.ndarray:
 class TrackingController:
     """MPC + trigger + optional observer, stepped once per communication step.
 
-    reference: function of t returning the 6-vector [x, y, phi, vx, vy, vphi] of the
-    reference at t; params: the controller's model of the robot (true or identified).
+    reference: function of t returning the reference state [x, y, phi, vx, vy, vphi]
+    ((6,) for a float t, (N, 6) for an array); params: the controller's model of the robot
+    (true or identified).
     """
 
     def __init__(
@@ -126,8 +127,7 @@ class TrackingController:
         result = StepResult(tau=np.zeros(4), f_hat=self._f_hat.copy())
         if self.trigger.decide(k, error, prediction_error):
             result.triggered = True
-            future = np.array([self.reference(t + j * self.step_size)
-                               for j in range(1, self.horizon + 1)])
+            future = self.reference(t + self.step_size * np.arange(1, self.horizon + 1))
             solution = self.mpc.solve(x, future, self._u_prev, self._f_hat)
             result.solve_ms = solution.solve_ms
             if solution.ok:
@@ -192,17 +192,6 @@ def observer_settings(scenario) -> ObserverSettings:
     )
 
 
-def reference_function(scenario) -> Callable[[float], np.ndarray]:
-    """r(t) = [x, y, phi, vx, vy, vphi] from the scenario's [reference] expressions."""
-    ref = scenario.reference
-    exprs = (ref.x, ref.y, ref.phi)
-
-    def r(t: float) -> np.ndarray:
-        return np.array([float(e(t)) for e in exprs] + [float(e.derivative(t)) for e in exprs])
-
-    return r
-
-
 def build_controller(name: str, scenario, params: RobotParams):
     """The controller called ``name`` (one of CONTROLLERS or 'open-loop') for a scenario."""
     limit = scenario.controller.torque_limit
@@ -218,4 +207,4 @@ def build_controller(name: str, scenario, params: RobotParams):
                            tr.norm, tr.states)
     observer = make_observer(observer_kind, params, observer_settings(scenario))
     return TrackingController(name, params, MPC(params, mpc_settings(scenario, params)),
-                              trigger, observer, reference_function(scenario), step, limit)
+                              trigger, observer, scenario.reference.state, step, limit)

@@ -94,7 +94,6 @@ def run_scenario(
     ctrl = build_controller(controller, scenario, params)
     sensors = Sensors(scenario.sensors.pose_noise, scenario.sensors.encoder_counts, sim.step,
                       sim.seed)
-    ref = scenario.reference
     keep = out_dir is not None
     out = Path(out_dir) if keep else Path(tempfile.mkdtemp(prefix="mwmr-run-"))
     out.mkdir(parents=True, exist_ok=True)
@@ -104,7 +103,7 @@ def run_scenario(
         raise RunError(f"FMU initialization failed: {exc}") from None
     times = np.arange(steps) * sim.step
     disturbance = scenario.disturbance.evaluate(times)
-    pose_ref = np.column_stack([ref.x(times), ref.y(times), ref.phi(times)])
+    pose_ref = scenario.reference.evaluate(times)
     cpu = 0.0
     wall0 = time.perf_counter()
     failure = None

@@ -17,8 +17,6 @@ from controller.names import CONTROLLERS
 from mwmr.files import write_atomic, write_json_atomic
 from mwmr.parallel import Job, run_many
 
-METRICS = ("triggers", "iae_x", "iae_y", "iae_phi", "ise_x", "ise_y", "ise_phi")
-
 
 def trial_scenario(scenario, i: int):
     """The scenario of trial i (eq. 36): start x0 + 0.01 i, disturbance scaled by i / 10."""

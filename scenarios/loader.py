@@ -327,6 +327,10 @@ class ReferenceConfig:
         """Reference velocity (central difference), same shapes as :meth:`evaluate`."""
         return _stack([e.derivative(t, h) for e in (self.x, self.y, self.phi)])
 
+    def state(self, t: float | np.ndarray) -> np.ndarray:
+        """Reference state ``[x, y, phi, vx, vy, vphi]`` (eq. 14's r): ``(6,)`` or ``(N, 6)``."""
+        return np.concatenate([self.evaluate(t), self.derivative(t)], axis=-1)
+
 
 @dataclass(frozen=True)
 class DisturbanceConfig:

@@ -29,6 +29,7 @@ from plant_fmu.reference import (
     velocity_derivative,
     wheel_matrix,
 )
+from scenarios.loader import load_scenario, scenario_path
 
 T = 0.1
 NP = 5
@@ -43,13 +44,8 @@ def frictionless(variant: int = 0) -> RobotParams:
     return replace(RobotParams(model_variant=variant), fc=(0.0, 0.0, 0.0, 0.0))
 
 
-def lemniscate(t: np.ndarray | float) -> np.ndarray:
-    """Eq. (34) and its time derivative: rows [x, y, phi, vx, vy, vphi]."""
-    t = np.asarray(t, dtype=float)
-    return np.stack([
-        3.0 * np.cos(0.1 * t), np.sin(0.2 * t), np.pi / 2 * np.sin(0.1 * t),
-        -0.3 * np.sin(0.1 * t), 0.2 * np.cos(0.2 * t), np.pi / 20 * np.cos(0.1 * t),
-    ], axis=-1)
+#: eq. (34) and its time derivative, rows [x, y, phi, vx, vy, vphi], from the scenario file
+lemniscate = load_scenario(scenario_path("lemniscate")).reference.state
 
 
 def assert_prediction_consistent(sol: MPCSolution, mpc: MPC, x0: np.ndarray,
