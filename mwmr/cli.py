@@ -10,11 +10,21 @@ import os
 import sys
 from pathlib import Path
 
-from controller.names import CONTROLLERS, OPEN_LOOP
+from controller.names import CONTROLLERS, OPEN_LOOP, parse_controller
 
 
 class BadInput(Exception):
     """Bad user input; exits with status 2."""
+
+
+def controller_name(text: str) -> str:
+    """argparse type: a controller name (the six, OBSERVER-TRIGGER, or open-loop)."""
+    if text != OPEN_LOOP:
+        try:
+            parse_controller(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
 
 
 def _scenario(args: argparse.Namespace):
@@ -167,9 +177,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="co-simulate one controller on a scenario")
     scenario_args(p)
-    p.add_argument("--controller", default="smo-hetmpc",
-                   choices=[*CONTROLLERS, OPEN_LOOP],
-                   help="controller (default smo-hetmpc; open-loop plays [excitation])")
+    p.add_argument("--controller", default="smo-hetmpc", type=controller_name,
+                   metavar="NAME",
+                   help=f"{', '.join(CONTROLLERS)} (default smo-hetmpc), any "
+                   f"OBSERVER-TRIGGER such as eso-hetmpc, or {OPEN_LOOP} (plays the "
+                   "scenario's [excitation] torques)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--params", help="parameter TOML for the controller's model "
                    "(e.g. from mwmr identify)")

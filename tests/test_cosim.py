@@ -187,3 +187,15 @@ def test_cli_help_lists_commands(capsys):
     for command in ("build-fmu", "info", "run", "compare", "montecarlo", "identify",
                     "estimators"):
         assert command in text
+
+
+def test_controller_names(capsys, tmp_path):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "lemniscate", "--controller", "foo-mpc", "--out", str(tmp_path)])
+    assert exc.value.code == 2
+    assert "unknown controller 'foo-mpc'" in capsys.readouterr().err
+    # any OBSERVER-TRIGGER composes, e.g. the ESO inside HETMPC
+    assert main(["run", "lemniscate", "--controller", "eso-hetmpc", "--quiet",
+                 "--set", "simulation.duration=5", "--out", str(tmp_path / "eh")]) == 0
+    saved = json.loads((tmp_path / "eh" / "metrics.json").read_text())
+    assert saved["controller"] == "eso-hetmpc" and saved["steps"] == 50
