@@ -25,10 +25,8 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from plant_fmu.build import build_fmu
+from plant_fmu.instance import INPUTS, OUTPUTS
 
-INPUTS = ["tau1", "tau2", "tau3", "tau4", "fx", "fy", "fw"]
-OUTPUTS = ["x", "y", "phi", "vx", "vy", "vphi", "w1", "w2", "w3", "w4",
-           "theta1", "theta2", "theta3", "theta4"]
 T = 0.1
 
 

@@ -6,8 +6,8 @@ validation), the process' peak resident memory (``resource.getrusage``) and the 
 against the parameters the log was simulated with. ``--tracemalloc`` adds a second, untimed
 run under tracemalloc for the peak Python heap (tracemalloc slows the many small numpy
 allocations of the RK4 loop about threefold, so it is not used for the timings). The log
-is simulated with ``plant_fmu.reference.simulate`` on the torque program of
-``scenarios/excitation.toml`` (not timed). Target: the whole fit under 30 s.
+is co-simulated with the plant FMU from ``scenarios/excitation.toml`` played open loop (not
+timed). Target: the whole fit under 30 s.
 """
 
 from __future__ import annotations
@@ -20,41 +20,28 @@ import time
 import tracemalloc
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
+from controller.master import run_scenario
 from identification.data import load_log
 from identification.identify import format_table, identify_data
 from identification.regression import PARAM_NAMES, default_values
-from plant_fmu.reference import RobotParams, simulate, wheel_matrix
+from plant_fmu.reference import RobotParams
 from scenarios import SCENARIO_DIR, load_scenario
 
 TRUE = RobotParams(m=23.0, Jz=1.9, Jw=0.004, D_theta=0.03, fc=(0.08, 0.13, 0.10, 0.12))
 
 
-def make_log(seconds: float, step: float, noise: bool, seed: int = 0) -> pd.DataFrame:
-    """Simulated excitation log with the master's columns (optionally noisy sensors)."""
-    n = int(round(seconds / step))
-    times = np.arange(n) * step
-    exc = load_scenario(SCENARIO_DIR / "excitation.toml").excitation
-    tau = np.clip(np.column_stack([exc.tau1(times), exc.tau2(times), exc.tau3(times),
-                                   exc.tau4(times)]), -2.0, 2.0)
-    states = simulate(TRUE, times, tau[:-1], np.zeros((n - 1, 3)), np.zeros(10), rtol=1e-10,
-                      atol=1e-12)
-    rng = np.random.default_rng(seed)
-    pose = states[:, 0:3].copy()
-    theta = states[:, 6:10].copy()
+def make_log(seconds: float, step: float, noise: bool) -> pd.DataFrame:
+    """The excitation experiment on the TRUE robot, co-simulated with the real FMU by the
+    master (open loop), optionally with noisy sensors; the log as ``mwmr run`` writes it."""
+    overrides = [f"simulation.duration={seconds}", f"simulation.step={step}"]
+    overrides += [f"plant.{k}={v}" for k, v in TRUE.fmu_start_values().items()
+                  if k in PARAM_NAMES]
     if noise:
-        pose += rng.standard_normal(pose.shape) * np.array([1e-3, 1e-3, 2e-3])
-        q = 2 * np.pi / 4096
-        theta = np.round(theta / q) * q
-    w = np.array([wheel_matrix(s[2], TRUE.a) @ s[3:6] / TRUE.r for s in states])
-    cols = {"time": times, "x": pose[:, 0], "y": pose[:, 1], "phi": pose[:, 2],
-            "vx": states[:, 3], "vy": states[:, 4], "vphi": states[:, 5]}
-    cols.update({f"tau{i + 1}": tau[:, i] for i in range(4)})
-    cols.update({f"w{i + 1}": w[:, i] for i in range(4)})
-    cols.update({f"theta{i + 1}": theta[:, i] for i in range(4)})
-    return pd.DataFrame(cols)
+        overrides += ["sensors.pose_noise=[0.001, 0.001, 0.002]", "sensors.encoder_counts=4096"]
+    scenario = load_scenario(SCENARIO_DIR / "excitation.toml", overrides)
+    return run_scenario(scenario, "open-loop", progress=False).log
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -68,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     frame = make_log(args.seconds, args.step, args.noise)
-    print(f"simulated {args.seconds:g} s at {1 / args.step:g} Hz ({len(frame)} rows) in "
+    print(f"co-simulated {args.seconds:g} s at {1 / args.step:g} Hz ({len(frame)} rows) in "
           f"{time.perf_counter() - t0:.1f} s (not part of the fit)")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "log.csv"

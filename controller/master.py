@@ -111,7 +111,7 @@ def run_scenario(
     # thread: the periodic-MPC lemniscate 13.3 s -> 5.0 s wall on 2 cores, bench_e2e.py).
     try:
         with (threadpool_limits(limits=1, user_api="blas"),
-              open(out / "log.csv", "w", newline="", buffering=1) as fh):
+              open(out / "log.csv", "w", newline="") as fh):
             writer = csv.writer(fh)
             writer.writerow(LOG_COLUMNS)
             for k in tqdm(range(steps), desc=f"{controller}", unit="step", delay=2.0,
@@ -129,7 +129,7 @@ def run_scenario(
                     int(res.triggered), int(res.qp_failed),
                     "" if res.solve_ms is None else f"{res.solve_ms:.4f}", *outputs[0:3],
                 ])
-                fh.flush()
+                fh.flush()  # one row per step on disk: an interrupted run stays readable
                 try:
                     plant.step([*res.tau, *disturbance[k]], times[k], sim.step)
                 except PlantError as exc:

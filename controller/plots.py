@@ -66,21 +66,33 @@ def iae(runs: dict[str, pd.DataFrame], path: Path) -> Path:
     return _save(fig, path)
 
 
-def disturbance(runs: dict[str, pd.DataFrame], path: Path) -> Path:
-    """Fig. 5: disturbance estimates against the true disturbance."""
+def disturbance_estimates(times: np.ndarray, truth: np.ndarray,
+                          estimates: dict[str, np.ndarray], path: Path, title: str = "") -> Path:
+    """Disturbance estimates (name -> (N, 3) array of fx, fy, fw) against the truth (N, 3)."""
     fig = Figure(figsize=(7, 6.5))
     axes = fig.subplots(3, 1, sharex=True)
-    first = next(iter(runs.values()))
-    for ax, comp, unit in zip(axes, ("fx", "fy", "fw"), ("m/s", "m/s", "rad/s"), strict=True):
-        ax.plot(first["time"], first[comp], "k", lw=1.5, label="true")
-        for name, log in runs.items():
-            if np.any(log[f"{comp}_hat"] != 0):
-                ax.plot(log["time"], log[f"{comp}_hat"], lw=0.9, label=name)
+    for j, (ax, comp, unit) in enumerate(zip(axes, ("fx", "fy", "fw"), ("m/s", "m/s", "rad/s"),
+                                             strict=True)):
+        ax.plot(times, truth[:, j], "k", lw=1.5, label="true")
+        for name, est in estimates.items():
+            ax.plot(times, est[:, j], lw=0.9, label=name)
         ax.set_ylabel(f"{comp} [{unit}]")
         ax.grid(alpha=0.3)
+    if title:
+        axes[0].set_title(title)
     axes[0].legend(fontsize=8, ncol=3)
     axes[-1].set_xlabel("time [s]")
     return _save(fig, path)
+
+
+def disturbance(runs: dict[str, pd.DataFrame], path: Path) -> Path:
+    """Fig. 5: the estimates of the runs that have an observer against the true disturbance."""
+    first = next(iter(runs.values()))
+    hats = ["fx_hat", "fy_hat", "fw_hat"]
+    estimates = {name: log[hats].to_numpy() for name, log in runs.items()
+                 if np.any(log[hats].to_numpy() != 0)}
+    return disturbance_estimates(first["time"].to_numpy(), first[["fx", "fy", "fw"]].to_numpy(),
+                                 estimates, path)
 
 
 def triggers(runs: dict[str, pd.DataFrame], path: Path) -> Path:

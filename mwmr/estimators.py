@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 
 from controller.compose import observer_settings
 from controller.observers import make_observer
+from controller.plots import disturbance_estimates
 from mwmr.files import write_atomic, write_json_atomic
 from mwmr.parallel import Job, run_many
 from plant_fmu.reference import RobotParams
@@ -97,21 +97,6 @@ def estimate_stats(times: np.ndarray, est: np.ndarray, truth: np.ndarray) -> dic
     return out
 
 
-def _plot_case(times, truth, estimates: dict[str, np.ndarray], title: str, path: Path) -> None:
-    fig = Figure(figsize=(7, 6.5))
-    axes = fig.subplots(3, 1, sharex=True)
-    for j, (ax, comp) in enumerate(zip(axes, COMPONENTS, strict=True)):
-        ax.plot(times, truth[:, j], "k", lw=1.6, label="true")
-        for name, est in estimates.items():
-            ax.plot(times, est[:, j], lw=0.8, label=name)
-        ax.set_ylabel(comp)
-        ax.grid(alpha=0.3)
-    axes[0].set_title(title)
-    axes[0].legend(fontsize=7, ncol=5)
-    axes[-1].set_xlabel("time [s]")
-    write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
-
-
 def estimator_study(scenario, out_dir: Path, progress: bool = True, quick: bool = False,
                     workers: int | None = None) -> dict:
     """Run the sweep; write ``summary.json``, ``open_loop.csv``, ``closed_loop.csv``, plots.
@@ -154,8 +139,8 @@ def estimator_study(scenario, out_dir: Path, progress: bool = True, quick: bool 
             for comp, st in estimate_stats(times, est, truth).items():
                 open_rows.append({"noise": c[0], "shape": c[1], "estimator": name,
                                   "component": comp, **st, "cpu_us_per_update": cpu * 1e6})
-        _plot_case(times, truth, estimates, f"pose noise {c[0]}, disturbance {c[1]}",
-                   out_dir / f"estimates_{c[0]}_{c[1]}.png")
+        disturbance_estimates(times, truth, estimates, out_dir / f"estimates_{c[0]}_{c[1]}.png",
+                              title=f"pose noise {c[0]}, disturbance {c[1]}")
     for (c, name), res in zip(rows_cl, closed, strict=True):
         m = res["metrics"]
         closed_rows.append({"noise": c[0], "shape": c[1], "estimator": name,

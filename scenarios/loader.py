@@ -25,24 +25,6 @@ import numpy as np
 
 from .expressions import Expression, ExpressionError, parse_expression
 
-__all__ = [
-    "SCENARIO_DIR",
-    "ControllerConfig",
-    "DisturbanceConfig",
-    "ObserverConfig",
-    "PlantConfig",
-    "ReferenceConfig",
-    "Scenario",
-    "ScenarioError",
-    "SensorsConfig",
-    "SimulationConfig",
-    "TriggerConfig",
-    "available_scenarios",
-    "load_scenario",
-    "parse_override",
-    "scenario_path",
-]
-
 #: Folder holding the packaged scenario files.
 SCENARIO_DIR = Path(__file__).resolve().parent
 
