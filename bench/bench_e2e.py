@@ -11,6 +11,7 @@ import argparse
 import statistics
 
 from controller.master import run_scenario
+
 from controller.names import CONTROLLERS
 from plant_fmu.build import fmu_path
 from scenarios.loader import load_scenario, scenario_path

@@ -21,8 +21,8 @@ import tracemalloc
 from pathlib import Path
 
 import pandas as pd
-
 from controller.master import run_scenario
+
 from identification.data import load_log
 from identification.identify import format_table, identify_data
 from identification.regression import PARAM_NAMES, default_values

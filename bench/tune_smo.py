@@ -9,9 +9,9 @@ Usage: python bench/tune_smo.py
 from __future__ import annotations
 
 import numpy as np
+from controller.master import run_scenario
 
 from controller.compose import observer_settings
-from controller.master import run_scenario
 from controller.observers import make_observer
 from mwmr.estimators import COMPONENTS, case_scenario, estimate_stats, replay
 from plant_fmu.reference import RobotParams

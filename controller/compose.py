@@ -1,10 +1,10 @@
 """Controllers as compositions of an MPC, a trigger policy and a disturbance observer.
 
-This is the paper's Algorithm 1: after a solve at t_k the controller keeps applying the
-stored sequence ``u*(s | t_k)``; the trigger decides when to re-solve (eq. 19-22); the
-observer's estimate enters the prediction as a known disturbance and makes tracking
-offset-free (DESIGN.md section 4). Coulomb friction is compensated by feed-forward:
-``tau = u + Fc_hat(w)`` with the controller's own friction model (eq. 12: ``u = tau - Fc``).
+This is the paper's Algorithm 1 (docs/design.md §4.5): after a solve at t_k the controller
+keeps applying the stored sequence ``u*(s | t_k)``; the trigger decides when to re-solve
+(eq. 19-22); the observer's estimate enters the prediction as a known disturbance and makes
+tracking offset-free. Friction is compensated by feed-forward: ``tau = u + Fc_hat(w)`` with
+the controller's own friction model (eq. 12: ``u = tau - Fc``).
 """
 
 from __future__ import annotations
@@ -14,12 +14,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.mpc import MPC, MPCSettings
+from controller.mpc import MPC
 from controller.names import OPEN_LOOP, parse_controller
-from controller.observers import DisturbanceObserver, ObserverDiverged, make_observer
-from controller.observers.base import ObserverSettings
-from controller.triggers import TriggerPolicy, make_trigger
-from plant_fmu.reference import RobotParams, body_jacobian, coulomb, rotation
+from controller.observers import DisturbanceObserver, ObserverDiverged, build_observer
+from controller.triggers import TriggerPolicy, build_trigger
+from plant_fmu.reference import RobotParams, body_jacobian, rotation
 
 
 @dataclass(frozen=True)
@@ -74,6 +73,7 @@ class TrackingController:
     ) -> None:
         self.name = name
         self.params = params
+        self._friction = params.friction
         self.mpc = mpc
         self.trigger = trigger
         self.observer = observer
@@ -142,7 +142,7 @@ class TrackingController:
         else:
             u = self._u_prev  # nothing stored is left: hold
         self._u_prev = u
-        tau = u + coulomb(measurement.wheel_speed, self.params)
+        tau = u + self._friction.feedforward(measurement.wheel_speed)
         result.tau = np.clip(tau, -self.torque_limit, self.torque_limit)
         return result
 
@@ -168,43 +168,33 @@ class OpenLoopController:
         return StepResult(tau=np.clip(tau, -self.torque_limit, self.torque_limit))
 
 
-def mpc_settings(scenario, params: RobotParams) -> MPCSettings:
-    """MPC settings from the scenario's [controller] section.
+def build_controller(name: str, scenario, params: RobotParams):
+    """The controller called ``name`` (see :func:`parse_controller`, or ``open-loop``).
 
-    The input bound leaves room for the friction feed-forward: ``|u_i| <= limit - fc_i``.
+    Parameters
+    ----------
+    name : str
+        Controller name, e.g. ``"smo-hetmpc"``.
+    scenario : scenarios.Scenario
+        The validated scenario: its ``controller``, ``trigger``, ``observer``, ``sensors``,
+        ``reference``, ``excitation`` and ``simulation.step`` are used.
+    params : RobotParams
+        The controller's model of the robot (true or identified).
+
+    Returns
+    -------
+    TrackingController or OpenLoopController
     """
     c = scenario.controller
-    u_max = tuple(max(c.torque_limit - fc, 1e-6) for fc in params.fc)
-    return MPCSettings(
-        horizon=c.horizon, step=scenario.simulation.step, Q=tuple(c.Q), P=tuple(c.P),
-        R=tuple(c.R), u_max=u_max, du_max=c.du_max, v_max=c.v_max, vphi_max=c.vphi_max,
-        slack_weight=c.slack_weight, discretization=c.discretization, solver=c.solver,
-    )
-
-
-def observer_settings(scenario) -> ObserverSettings:
-    """Observer settings from [observer]; the EKF's pose noise from [sensors]."""
-    o = scenario.observer
-    pose_std = tuple(max(s, o.ekf_r_floor) for s in scenario.sensors.pose_noise)
-    return ObserverSettings(
-        smo_k1=o.smo_k1, smo_k2=o.smo_k2, smo_k3=o.smo_k3, substeps=o.substeps,
-        eso_bandwidth=o.eso_bandwidth, ekf_q_f=o.ekf_q_f, ekf_pose_std=pose_std,
-    )
-
-
-def build_controller(name: str, scenario, params: RobotParams):
-    """The controller called ``name`` (one of CONTROLLERS or 'open-loop') for a scenario."""
-    limit = scenario.controller.torque_limit
     step = scenario.simulation.step
     if name == OPEN_LOOP:
         exc = scenario.excitation
         exprs = (exc.tau1, exc.tau2, exc.tau3, exc.tau4)
-        return OpenLoopController(lambda t: np.array([float(e(t)) for e in exprs]), step, limit)
-    trigger_kind, observer_kind = parse_controller(name)
-    tr = scenario.trigger
-    c = scenario.controller
-    trigger = make_trigger(trigger_kind, c.horizon, tr.epsilon, tr.sigma, tr.etmpc_epsilon,
-                           tr.norm, tr.states)
-    observer = make_observer(observer_kind, params, observer_settings(scenario))
-    return TrackingController(name, params, MPC(params, mpc_settings(scenario, params)),
-                              trigger, observer, scenario.reference.state, step, limit)
+        return OpenLoopController(lambda t: np.array([float(e(t)) for e in exprs]), step,
+                                  c.torque_limit)
+    trigger_name, observer_name = parse_controller(name)
+    trigger = build_trigger(trigger_name, c.horizon, scenario.trigger)
+    observer = None if observer_name is None else build_observer(
+        observer_name, params, scenario.observer, scenario.sensors.pose_noise)
+    return TrackingController(name, params, MPC(params, c, step), trigger, observer,
+                              scenario.reference.state, step, c.torque_limit)

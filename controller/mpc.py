@@ -14,109 +14,38 @@ is solved for ``u_0..u_{Np-1}``. ``G``, ``H``, ``d``, ``x(t_k)``, the reference 
 so the problem is DPP: CVXPY canonicalizes it once (in the constructor) and every later solve
 only maps the new parameter values into the cached problem data.
 
-Choices the paper leaves open (DESIGN.md section 4):
+Choices the paper leaves open (docs/design.md §4.2 and §7):
 
 * ``P``: the paper lists ``P = diag(1,...)`` but its cost (17) does not use it; here it is a
   terminal weight added to the stage weight at ``j = Np``.
-* ``R = 0.1``, ``du_max = 1 N m`` per step, ``u_max = 1.9 N m`` (the 2 N m torque limit minus
-  the Coulomb friction the feed-forward ``tau = u + Fc_hat(w)`` adds; use
-  :meth:`MPCSettings.for_torque_limit` to take the limit per wheel from the parameters).
+* ``u_max_i = torque_limit - fc_i`` (floored at :data:`U_MAX_FLOOR`): room for the Coulomb
+  friction the feed-forward ``tau = u + Fc_hat(w)`` adds.
 * The state bounds of (18) act on the velocities only (the pose is what is tracked) and are
   soft with an exact L1 penalty, so the QP is feasible for any measured state.
 * The disturbance estimate enters as the known offset ``d = [T R(phi) f_hat, 0, 0, 0]``
-  on the pose (DESIGN.md section 4). The velocity in the state is the *wheel-driven*
+  on the pose (docs/design.md §4.2). The velocity in the state is the *wheel-driven*
   velocity, so the velocity reference is shifted by ``-R(phi) f_hat`` as well (setting
   ``shift_velocity_reference``): otherwise the velocity weights of Q pull against the pose
-  weights and leave an offset (closed loop with a constant f and a perfect estimate: 50 mm
-  without the shift, 3 mm with it, tests/test_mpc.py).
+  weights and leave an offset (tests/test_mpc.py measures both).
 """
 
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import cvxpy as cp
 import numpy as np
 
-from controller.model import (
-    DISCRETIZATIONS,
-    N_U,
-    N_X,
-    discretize,
-    disturbance_offset,
-    linearize,
-)
+from controller.model import N_U, N_X, discretize, disturbance_offset, linearize
+from controller.settings import MPCSettings
 from plant_fmu.reference import RobotParams
+
+U_MAX_FLOOR = 1e-6
+"""Smallest input bound [N m], for a wheel whose Coulomb friction uses up the torque limit."""
 
 OK_STATUSES = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
 """CVXPY statuses accepted as a usable solution."""
-
-
-@dataclass(frozen=True)
-class MPCSettings:
-    """Tuning and bounds of the MPC (eq. 17-18); validated on construction.
-
-    horizon: prediction horizon Np (paper: 5); step: sampling time T [s] (paper: 0.1);
-    Q: stage weights on ``x_j - r_j``, j = 1..Np (paper: diag(300,300,300,50,50,50));
-    P: terminal weights added at j = Np (the paper lists P = diag(1,...) without using it);
-    R: weights on ``Delta u_j`` [1/(N m)^2]; u_max: |u_i| bound per wheel [N m];
-    du_max: |Delta u| bound per step [N m]; v_max: soft bound on |vx|, |vy| [m/s];
-    vphi_max: soft bound on |vphi| [rad/s]; slack_weight: L1 penalty on the slack of the soft
-    bounds (large enough to be an exact penalty); discretization: "zoh" or "euler" (eq. 16);
-    solver: CVXPY solver name; warm_start: passed to ``problem.solve`` (for Clarabel it lets
-    CVXPY update the cached solver's data instead of allocating a new solver);
-    shift_velocity_reference: with a disturbance estimate, track the wheel-driven velocity
-    ``v_ref - R(phi0) f_hat`` instead of ``v_ref`` (see :meth:`MPC.solve`).
-    """
-
-    horizon: int = 5
-    step: float = 0.1
-    Q: tuple[float, ...] = (300.0, 300.0, 300.0, 50.0, 50.0, 50.0)
-    P: tuple[float, ...] = (1.0,) * 6
-    R: tuple[float, ...] = (0.1,) * 4
-    u_max: tuple[float, float, float, float] = (1.9,) * 4
-    du_max: float = 1.0
-    v_max: float = 2.0
-    vphi_max: float = 3.0
-    slack_weight: float = 1e4
-    discretization: str = "zoh"
-    solver: str = "CLARABEL"
-    warm_start: bool = True
-    shift_velocity_reference: bool = True
-
-    def __post_init__(self) -> None:
-        def fail(name: str, allowed: str) -> None:
-            raise ValueError(f"MPCSettings.{name} = {getattr(self, name)!r}: {allowed}")
-
-        if not isinstance(self.horizon, int) or isinstance(self.horizon, bool) or self.horizon < 1:
-            fail("horizon", "an integer >= 1")
-        if not (math.isfinite(self.step) and self.step > 0.0):
-            fail("step", "a finite number > 0")
-        for name, n, strict in (("Q", N_X, False), ("P", N_X, False), ("R", N_U, True),
-                                ("u_max", N_U, True)):
-            values = getattr(self, name)
-            if len(values) != n or not all(math.isfinite(v) for v in values):
-                fail(name, f"{n} finite numbers")
-            if any(v < 0.0 or (strict and v == 0.0) for v in values):
-                fail(name, "all > 0" if strict else "all >= 0")
-        for name in ("du_max", "v_max", "vphi_max", "slack_weight"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                fail(name, "a finite number > 0")
-        if self.discretization not in DISCRETIZATIONS:
-            fail("discretization", f"one of {DISCRETIZATIONS}")
-        if not isinstance(self.solver, str) or not self.solver:
-            fail("solver", "a CVXPY solver name")
-
-    @classmethod
-    def for_torque_limit(
-        cls, params: RobotParams, tau_max: float = 2.0, **kwargs: object
-    ) -> MPCSettings:
-        """Settings with ``u_max_i = tau_max - fc_i``, so ``tau = u + Fc(w)`` stays in the limit."""
-        u_max = tuple(float(tau_max - fc) for fc in params.fc)
-        return replace(cls(**kwargs), u_max=u_max)  # type: ignore[arg-type]
 
 
 @dataclass
@@ -149,11 +78,16 @@ class MPC:
     disturbance offset ``d`` (6 x Np, one column per step).
     """
 
-    def __init__(self, params: RobotParams, settings: MPCSettings | None = None) -> None:
+    def __init__(self, params: RobotParams, settings: MPCSettings | None = None,
+                 step: float = 0.1) -> None:
         self.params = params
         self.settings = settings if settings is not None else MPCSettings()
+        self.step = float(step)
         s = self.settings
         n = s.horizon
+        #: |u_i| bound per wheel [N m]: the torque limit minus the feed-forward's room
+        self.u_max = np.maximum(s.torque_limit - np.asarray(params.fc, dtype=float),
+                                U_MAX_FLOOR)
 
         self._G = cp.Parameter((N_X, N_X), name="G")
         self._H = cp.Parameter((N_X, N_U), name="H")
@@ -179,7 +113,7 @@ class MPC:
             + cp.sum_squares(cp.multiply(sqrt_r, du))
             + s.slack_weight * cp.sum(S)
         )
-        u_max = np.tile(np.asarray(s.u_max, dtype=float)[:, None], (1, n))
+        u_max = np.tile(self.u_max[:, None], (1, n))
         v_bound = np.array([[s.v_max], [s.v_max], [s.vphi_max]]) + S
         constraints = [
             X[:, 0] == self._x0,
@@ -219,7 +153,8 @@ class MPC:
         except cp.error.SolverError:
             pass
 
-    def _fail(self, status: str, solve_ms: float = 0.0) -> MPCSolution:
+    @staticmethod
+    def _fail(status: str, solve_ms: float = 0.0) -> MPCSolution:
         return MPCSolution(ok=False, status=status, solve_ms=solve_ms, u=None, x_pred=None)
 
     def _check_inputs(
@@ -229,14 +164,15 @@ class MPC:
         u_prev: np.ndarray,
         f_hat: np.ndarray | None,
     ) -> str | None:
-        """Return the reason why the inputs are unusable, or None."""
+        """The reason why the inputs are unusable (non-finite), or None; a wrong shape is a
+        programming error and raises ``ValueError``."""
         n = self.settings.horizon
         for name, value, shape in (("x0", x0, (N_X,)), ("reference", reference, (n, N_X)),
                                    ("u_prev", u_prev, (N_U,)), ("f_hat", f_hat, (3,))):
             if value is None:
                 continue
             if value.shape != shape:
-                return f"invalid input: {name} has shape {value.shape}, expected {shape}"
+                raise ValueError(f"MPC.solve: {name} has shape {value.shape}, expected {shape}")
             if not np.all(np.isfinite(value)):
                 return f"invalid input: {name} has non-finite entries"
         return None
@@ -248,7 +184,7 @@ class MPC:
         u_prev: np.ndarray,
         f_hat: np.ndarray | None = None,
     ) -> MPCSolution:
-        """Solve the QP (17)-(18) at the trigger instant t_k; never raises.
+        """Solve the QP (17)-(18) at the trigger instant t_k.
 
         x0: (6,) measured state ``x(t_k)``; reference: (Np, 6) ``r(t_k + j)``, j = 1..Np
         (pose and velocity; phi is not wrapped, neither here nor in the plant); u_prev: (4,)
@@ -259,43 +195,39 @@ class MPC:
         ``shift_velocity_reference`` (default) the QP tracks the wheel-driven velocity that
         produces it, ``v_ref - R(phi0) f_hat``; pass False if the caller shifts it itself.
 
-        Any failure (invalid input, solver error, a status other than optimal /
-        optimal_inaccurate, a non-finite solution, any exception) gives ``ok=False`` with the
-        reason in ``status``.
+        Non-finite inputs, a solver error, a status other
+        than optimal / optimal_inaccurate or a non-finite solution gives ``ok=False`` with
+        the reason in ``status`` (the controller counts it and falls back, docs/design.md
+        §4.5). Anything else is a programming error and raises.
         """
-        solve_ms = 0.0
+        x0 = np.asarray(x0, dtype=float)
+        reference = np.asarray(reference, dtype=float)
+        u_prev = np.asarray(u_prev, dtype=float)
+        f = None if f_hat is None else np.asarray(f_hat, dtype=float)
+        reason = self._check_inputs(x0, reference, u_prev, f)
+        if reason is not None:
+            return self._fail(reason)
+
+        s = self.settings
+        A, B = linearize(x0, self.params)
+        G, H = discretize(A, B, self.step, s.discretization)
+        d = disturbance_offset(float(x0[2]), f, self.step)
+        self._G.value = G
+        self._H.value = H
+        self._x0.value = x0
+        ref = reference.T.copy()
+        if s.shift_velocity_reference:
+            ref[3:6, :] -= (d[0:3] / self.step)[:, None]
+        self._ref.value = ref
+        self._u_prev.value = u_prev[:, None]
+        self._d.value = np.tile(d[:, None], (1, s.horizon))
+
+        t0 = time.perf_counter()
         try:
-            x0 = np.asarray(x0, dtype=float)
-            reference = np.asarray(reference, dtype=float)
-            u_prev = np.asarray(u_prev, dtype=float)
-            f = None if f_hat is None else np.asarray(f_hat, dtype=float)
-            reason = self._check_inputs(x0, reference, u_prev, f)
-            if reason is not None:
-                return self._fail(reason)
-
-            s = self.settings
-            A, B = linearize(x0, self.params)
-            G, H = discretize(A, B, s.step, s.discretization)
-            d = disturbance_offset(float(x0[2]), f, s.step)
-            self._G.value = G
-            self._H.value = H
-            self._x0.value = x0
-            ref = reference.T.copy()
-            if s.shift_velocity_reference:
-                ref[3:6, :] -= (d[0:3] / s.step)[:, None]
-            self._ref.value = ref
-            self._u_prev.value = u_prev[:, None]
-            self._d.value = np.tile(d[:, None], (1, s.horizon))
-
-            t0 = time.perf_counter()
-            try:
-                self.problem.solve(solver=s.solver, warm_start=s.warm_start)
-            finally:
-                solve_ms = (time.perf_counter() - t0) * 1e3
+            self.problem.solve(solver=s.solver, warm_start=s.warm_start)
         except cp.error.SolverError as exc:
-            return self._fail(f"solver error: {exc}", solve_ms)
-        except Exception as exc:  # noqa: BLE001 - the controller must never raise
-            return self._fail(f"exception: {type(exc).__name__}: {exc}", solve_ms)
+            return self._fail(f"solver error: {exc}", (time.perf_counter() - t0) * 1e3)
+        solve_ms = (time.perf_counter() - t0) * 1e3
 
         status = str(self.problem.status)
         if status not in OK_STATUSES:

@@ -24,50 +24,43 @@ heading, the paper's tracking objective), ``"full"`` all six.  The norm order ``
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
+from pydantic import Field, PlainSerializer, PlainValidator, create_model
+
+from controller.settings import Positive, Settings
 
 __all__ = [
-    "TRIGGER_KINDS",
+    "TRIGGERS",
     "ETMPCTrigger",
     "HybridTrigger",
+    "Norm",
     "PeriodicTrigger",
     "TriggerPolicy",
-    "make_trigger",
-    "parse_norm",
+    "TriggerSettings",
+    "build_trigger",
 ]
-
-#: The kinds :func:`make_trigger` knows.
-TRIGGER_KINDS = ("periodic", "etmpc", "hetmpc")
 
 _COMPONENTS = {"pose": 3, "full": 6}
 
 
-def parse_norm(norm: float | int | str) -> float:
-    """The norm order p as a float in {1.0, 2.0, inf}.
-
-    Accepts 1, 2, ``numpy.inf`` and the strings ``"1"``, ``"2"``, ``"inf"`` (case-insensitive;
-    ``"l1"``, ``"l2"``, ``"linf"``, ``"max"`` too), as a scenario file would write them.
-    """
-    if isinstance(norm, str):
-        key = norm.strip().lower()
-        aliases = {"1": 1.0, "l1": 1.0, "2": 2.0, "l2": 2.0, "inf": np.inf, "linf": np.inf,
-                   "infinity": np.inf, "max": np.inf}
-        if key in aliases:
-            return aliases[key]
-    elif isinstance(norm, int | float | np.integer | np.floating) and not isinstance(norm, bool):
-        value = float(norm)
-        if value in (1.0, 2.0) or value == np.inf:
-            return value
-    raise ValueError(f"norm must be 1, 2 or inf, got {norm!r}")
+def _norm(value: Any) -> float:
+    """The norm order p as a float: 1, 2 or "inf" (TOML's bare ``inf`` too)."""
+    if isinstance(value, str) and value.strip().lower() == "inf":
+        return math.inf
+    if isinstance(value, int | float) and not isinstance(value, bool) \
+            and float(value) in (1.0, 2.0, math.inf):
+        return float(value)
+    raise ValueError('expected 1, 2 or "inf"')
 
 
-def _check_threshold(name: str, value: float) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value < 0.0:
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-    return value
+Norm = Annotated[float, PlainValidator(_norm),
+                 PlainSerializer(lambda p: "inf" if math.isinf(p) else int(p))]
+"""The norm order p of the trigger conditions, held as an ``ord`` for
+:func:`numpy.linalg.norm` (1.0, 2.0 or inf); written back as 1, 2 or "inf"."""
 
 
 class TriggerPolicy(ABC):
@@ -84,22 +77,30 @@ class TriggerPolicy(ABC):
         why the last call fired: ``"initial"``, ``"horizon"``, ``"event"``, or ``None``.
     """
 
-    name: str = "abstract"
+    name: ClassVar[str] = "abstract"
 
-    def __init__(self, horizon: int, norm: float | int | str = 2,
-                 components: str = "pose") -> None:
-        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
-            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
-        if components not in _COMPONENTS:
-            raise ValueError(f"components must be one of {sorted(_COMPONENTS)}, "
-                             f"got {components!r}")
+    class Settings(Settings):
+        """The policy's own thresholds (none for this one); ``[trigger.NAME]``."""
+
+    def __init__(self, horizon: int, norm: float = 2.0, components: str = "pose",
+                 **thresholds: float) -> None:
         self.horizon = int(horizon)
-        self.norm = parse_norm(norm)
+        self.norm = _norm(norm)
         self.components = components
+        #: the validated thresholds (:class:`Settings` of the subclass)
+        self.settings = self.Settings(**thresholds)
         self.last_solve: int | None = None
         self.solves = 0
         self.last_reason: str | None = None
         self._last_k: int | None = None
+
+    @classmethod
+    def from_settings(cls, horizon: int, section: TriggerSettings) -> TriggerPolicy:
+        """The policy for the scenario's ``[trigger]`` section (its own subsection and the
+        shared norm and components)."""
+        own = getattr(section, cls.name, None)
+        return cls(horizon, section.norm, section.states,
+                   **(own.model_dump() if own is not None else {}))
 
     def reset(self) -> None:
         """Forget all history: the next call is a first call again."""
@@ -161,11 +162,7 @@ class TriggerPolicy(ABC):
 class PeriodicTrigger(TriggerPolicy):
     """Plain MPC: solve at every step."""
 
-    name = "periodic"
-
-    def __init__(self, horizon: int, norm: float | int | str = 2,
-                 components: str = "pose") -> None:
-        super().__init__(horizon, norm, components)
+    name = "mpc"
 
     def _event(self, k: int, error: np.ndarray, prediction_error: np.ndarray | None) -> bool:
         return True
@@ -181,10 +178,15 @@ class ETMPCTrigger(TriggerPolicy):
 
     name = "etmpc"
 
-    def __init__(self, horizon: int, epsilon: float, norm: float | int | str = 2,
-                 components: str = "pose") -> None:
-        super().__init__(horizon, norm, components)
-        self.epsilon = _check_threshold("epsilon", epsilon)
+    class Settings(Settings):
+        """``[trigger.etmpc]``."""
+
+        epsilon: Positive = Field(0.01, description="||x - x*||_p > epsilon fires [m, rad]")
+
+    def __init__(self, horizon: int, norm: float = 2.0, components: str = "pose",
+                 **thresholds: float) -> None:
+        super().__init__(horizon, norm, components, **thresholds)
+        self.epsilon = self.settings.epsilon
 
     def _event(self, k: int, error: np.ndarray, prediction_error: np.ndarray | None) -> bool:
         if prediction_error is None:
@@ -213,13 +215,20 @@ class HybridTrigger(TriggerPolicy):
 
     name = "hetmpc"
 
-    def __init__(self, horizon: int, epsilon: float, sigma: float,
-                 norm: float | int | str = 2, components: str = "pose",
-                 f_from_second_step: bool = False) -> None:
-        super().__init__(horizon, norm, components)
-        self.epsilon = _check_threshold("epsilon", epsilon)
-        self.sigma = _check_threshold("sigma", sigma)
-        self.f_from_second_step = bool(f_from_second_step)
+    class Settings(Settings):
+        """``[trigger.hetmpc]``."""
+
+        epsilon: Positive = Field(0.05, description="condition C: ||e||_p > epsilon")
+        sigma: Positive = Field(0.005, description="condition F: ||e(s) - e(s-T)||_p > sigma")
+        f_from_second_step: bool = Field(
+            False, description="the literal reading of eq. (20b): F only from t_k + 2T")
+
+    def __init__(self, horizon: int, norm: float = 2.0, components: str = "pose",
+                 **thresholds: float) -> None:
+        super().__init__(horizon, norm, components, **thresholds)
+        self.epsilon = self.settings.epsilon
+        self.sigma = self.settings.sigma
+        self.f_from_second_step = self.settings.f_from_second_step
         self._previous_error: np.ndarray | None = None
 
     def reset(self) -> None:
@@ -246,18 +255,30 @@ class HybridTrigger(TriggerPolicy):
                 f"f_from_second_step={self.f_from_second_step})")
 
 
-def make_trigger(kind: str, horizon: int, epsilon: float, sigma: float, etmpc_epsilon: float,
-                 norm: float | int | str = 2, components: str = "pose") -> TriggerPolicy:
-    """The policy for ``kind`` in :data:`TRIGGER_KINDS`.
+TRIGGERS: dict[str, type[TriggerPolicy]] = {
+    cls.name: cls for cls in (PeriodicTrigger, ETMPCTrigger, HybridTrigger)
+}
+"""The trigger policies by name (the last part of a controller name, e.g. ``smo-hetmpc``).
+A new policy: a subclass with ``name``, ``Settings`` and ``_event``, and a line here."""
 
-    ``epsilon`` and ``sigma`` are the hybrid trigger's thresholds (eq. 20a/20b); ``etmpc_epsilon``
-    the classical trigger's threshold on the prediction error.  Unused thresholds are ignored.
-    """
-    key = str(kind).strip().lower()
-    if key == "periodic":
-        return PeriodicTrigger(horizon, norm, components)
-    if key == "etmpc":
-        return ETMPCTrigger(horizon, etmpc_epsilon, norm, components)
-    if key == "hetmpc":
-        return HybridTrigger(horizon, epsilon, sigma, norm, components)
-    raise ValueError(f"unknown trigger kind {kind!r}; expected one of {', '.join(TRIGGER_KINDS)}")
+
+class _SharedTriggerSettings(Settings):
+    """``[trigger]``: what every policy shares; each policy's thresholds in a subsection."""
+
+    norm: Norm = Field(2.0, description='norm p of the conditions: 1, 2 or "inf"')
+    states: Literal["pose", "full"] = Field(
+        "pose", description="what the norm sees: the pose or the full state")
+
+
+TriggerSettings = create_model(
+    "TriggerSettings", __base__=_SharedTriggerSettings,
+    **{name: (cls.Settings, Field(default_factory=cls.Settings))
+       for name, cls in TRIGGERS.items() if cls.Settings.model_fields},
+)
+"""The ``[trigger]`` section: ``norm``, ``states`` and ``[trigger.NAME]`` per policy in
+:data:`TRIGGERS` that has thresholds."""
+
+
+def build_trigger(name: str, horizon: int, section: TriggerSettings) -> TriggerPolicy:
+    """The policy called ``name`` (a key of :data:`TRIGGERS`) from the ``[trigger]`` section."""
+    return TRIGGERS[name].from_settings(horizon, section)

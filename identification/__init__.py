@@ -1,14 +1,16 @@
-"""System identification of the robot's mass, inertias and friction (DESIGN.md section 6).
+"""System identification of the robot's mass, inertias and friction (docs/design.md §6).
 
 Typical use (what ``mwmr identify LOG.csv --out FILE`` does)::
 
-    from identification.identify import identify, write_results, format_table
+    from identification.identify import identify, format_table, result_json
     result = identify("runs/excite/log.csv", fix={"Jw": 0.005})
     print(format_table(result))
-    write_results(result, Path("runs/excite/params.json"))   # + params.toml + plot
+    result.params()                      # the identified RobotParams
+    result_json(result)                  # the report as plain data
 
 Modules: ``data`` (reading and checking a log), ``derivatives`` (Savitzky-Golay
 derivatives, yaw-disturbance estimate), ``regression`` (linear least squares on the
 projected equations), ``output_error`` (refinement by simulation), ``validate`` (NRMSE on
-held-out data), ``identify`` (the pipeline and its result files).
+held-out data), ``identify`` (the pipeline and its report). The files are written by
+``mwmr.identify``.
 """

@@ -47,16 +47,13 @@ from identification.derivatives import sg_window, yaw_drift
 from identification.output_error import SIGMA_FLOOR, OEResult, fit_output_error
 from identification.regression import (
     PARAM_NAMES,
-    UNITS,
     LinearEstimate,
     build_regressor,
     default_values,
     fit_linear,
-    params_with,
 )
-from identification.validate import ValidationResult, plot_validation, validate
-from mwmr.files import write_atomic, write_json_atomic, write_text_atomic
-from plant_fmu.reference import RobotParams
+from identification.validate import ValidationResult, validate
+from plant_fmu.reference import PARAMETER, RobotParams
 
 MIN_VALIDATION_SAMPLES = 50
 """Fewest samples of validation data (held-out tail or second log)."""
@@ -82,12 +79,12 @@ class ParameterEstimate:
     @property
     def unit(self) -> str:
         """SI unit of the parameter."""
-        return UNITS[self.name]
+        return PARAMETER[self.name].unit
 
 
 @dataclass
 class IdentResult:
-    """Everything :func:`identify` found (see :func:`write_results` for the files)."""
+    """Everything :func:`identify` found (``mwmr.identify.write_results`` writes the files)."""
 
     source: str
     parameters: dict[str, ParameterEstimate]
@@ -102,7 +99,7 @@ class IdentResult:
 
     def params(self) -> RobotParams:
         """The identified robot (non-identifiable parameters at their held value)."""
-        return params_with(self.geometry, {n: p.value for n, p in self.parameters.items()})
+        return self.geometry.with_values({n: p.value for n, p in self.parameters.items()})
 
 
 def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
@@ -324,18 +321,6 @@ def parameter_toml(result: IdentResult) -> str:
         else:
             lines.append(f"# {name} omitted: not identifiable: {p.reason}")
     return "\n".join(lines) + "\n"
-
-
-def write_results(result: IdentResult, out_json: str | Path) -> None:
-    """Write ``out_json`` (DESIGN.md 5a), the parameter TOML beside it (same stem,
-    ``.toml``) and the validation plot (``<stem>_validation.png``), each atomically."""
-    out_json = Path(out_json)
-    plot = None
-    if result.validation is not None:
-        plot = out_json.with_name(f"{out_json.stem}_validation.png")
-        write_atomic(plot, lambda tmp: plot_validation(result.validation, tmp))
-    write_text_atomic(out_json.with_suffix(".toml"), parameter_toml(result))
-    write_json_atomic(out_json, result_json(result, plot.name if plot else None))
 
 
 def format_table(result: IdentResult) -> str:

@@ -62,10 +62,13 @@ from scipy.optimize import least_squares
 from identification.data import IdentData
 from identification.derivatives import noise_std, sg, sg_window
 from identification.regression import PARAM_NAMES, Z95
-from plant_fmu.reference import RobotParams, body_jacobian, wheel_matrix
+from plant_fmu.reference import BodyDynamics, Friction, RobotParams, body_jacobian, wheel_matrix
 
 SEGMENT_S = 2.0
 """Target segment length [s]."""
+TYPICAL_SCALE = {"m": 1.0, "Jz": 0.1, "Jw": 1e-3, "D_theta": 1e-3}
+"""Smallest scale of each parameter for steps and finite differences (1e-2 for the others,
+the friction torques [N m])."""
 H_MAX = 5e-4
 """Largest RK4 substep [s]. Near a wheel reversal the smooth sign tanh(w/w_eps) makes the
 friction stiff (about 2000 /s for the default robot) and the motion can stay on the sliding
@@ -95,8 +98,7 @@ def substeps(dt: float, values: Mapping[str, float], geometry: RobotParams,
     """
     r, a = geometry.r, geometry.a
     k = 4.0 * values["Jw"] / r**2
-    fcmax = max(values[f"fc{i}"] for i in range(1, 5))
-    slope = margin * (values["D_theta"] + fcmax / geometry.w_eps)
+    slope = margin * Friction.from_values(values, geometry.w_eps).slope_bound()
     mt = max(values["m"] + k, 1e-9)
     jt = max(values["Jz"] + k * a**2, 1e-12)
     lam = slope / r**2 * max(4.0 / mt, 4.0 * a**2 / jt)
@@ -108,45 +110,41 @@ class BodySimulator:
     """Vectorized RK4 of the body-frame dynamics for a batch of parameter sets and segments.
 
     Integrated state ``[u_x, u_y, vphi, s_x, s_y, s_phi]`` (``s = int u``) with batch axes
-    ``(B, S)``: B parameter sets, S segments. The displacement ``q = int R(s_phi) [u_x, u_y]``
-    is integrated afterwards with Simpson's rule on the log steps (midpoints from the RK4
-    substeps), which saves the trigonometry in every RK4 stage.
+    ``(B, S)``: B parameter sets, S segments; the rates of ``u`` are
+    :class:`plant_fmu.reference.BodyDynamics`. The displacement
+    ``q = int R(s_phi) [u_x, u_y]`` is integrated afterwards with Simpson's rule on the log
+    steps (midpoints from the RK4 substeps), which saves the trigonometry in every RK4 stage.
     """
 
     def __init__(self, geometry: RobotParams) -> None:
-        self.r = geometry.r
+        self.dynamics = BodyDynamics(geometry.r, geometry.a)
         self.a = geometry.a
+        self.r = geometry.r
         self.w_eps = geometry.w_eps
-        self.f0_r = wheel_matrix(0.0, geometry.a) / geometry.r          # w = F0 u / r
-        self.f0t_r = self.f0_r.T.copy()                                   # g = F0^T Q / r
 
-    def _rates(self, y: np.ndarray, tau: np.ndarray, prm: dict[str, np.ndarray],
+    def _rates(self, y: np.ndarray, tau: np.ndarray, prm: dict,
                fw: np.ndarray | None = None) -> np.ndarray:
         """Time derivative of ``y`` (6, N) for torques ``tau`` (4, N) (flattened batch) and
         an optional yaw-rate disturbance ``fw`` (N,), which turns the body under the
         wheel-driven world velocity: ``udot += fw [u_y, -u_x]`` (the heading then turns at
         ``vphi + fw``, see :meth:`simulate`)."""
         u = y[0:3]
-        w = self.f0_r @ u
-        q = tau - prm["D"] * w - prm["fc"] * np.tanh(w * (1.0 / self.w_eps))
-        g = self.f0t_r @ q
         out = np.empty_like(y)
-        mu = prm["m"] * u[2]
-        out[0] = (g[0] + mu * u[1]) * prm["imt"]
-        out[1] = (g[1] - mu * u[0]) * prm["imt"]
-        out[2] = g[2] * prm["ijt"]
+        out[0:3] = self.dynamics.rates(u, tau, prm["m"], prm["imt"], prm["ijt"],
+                                       prm["friction"])
         out[3:6] = u
         if fw is not None:
             out[0] += fw * u[1]
             out[1] -= fw * u[0]
         return out
 
-    def params(self, values: np.ndarray, segments: int = 1) -> dict[str, np.ndarray]:
-        """Flattened batch parameter arrays from ``values`` (B, 8) in PARAM_NAMES order."""
+    def params(self, values: np.ndarray, segments: int = 1) -> dict:
+        """Flattened batch parameters from ``values`` (B, 8) in PARAM_NAMES order."""
         values = np.asarray(values, dtype=float)
-        m, jz, jw, d = (np.repeat(values[:, i], segments) for i in range(4))
+        by_name = {n: np.repeat(values[:, i], segments) for i, n in enumerate(PARAM_NAMES)}
+        m, jz, jw = by_name["m"], by_name["Jz"], by_name["Jw"]
         k = 4.0 * jw / self.r**2
-        return {"m": m, "D": d, "fc": np.repeat(values[:, 4:8].T, segments, axis=1),
+        return {"m": m, "friction": Friction.from_values(by_name, self.w_eps),
                 "imt": 1.0 / np.maximum(m + k, 1e-12),
                 "ijt": 1.0 / np.maximum(jz + k * self.a**2, 1e-15)}
 
@@ -461,7 +459,7 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
     u_sg = w_sg @ body_jacobian(geometry.r, geometry.a).T
     starts, seg_len = segment_starts(w_sg, data.dt, segment_s)
     n_seg = len(starts)
-    typical = np.array([1.0, 0.1, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-2])
+    typical = np.array([TYPICAL_SCALE.get(n, 1e-2) for n in PARAM_NAMES])
     phys_scale = np.maximum(np.abs(values0), typical)[fit_mask]
     noise = np.concatenate([noise_std(data.theta, window), noise_std(data.pose, window)])
     # first fit on the encoders alone: the pose may drift with a disturbance the wheels do
@@ -510,7 +508,7 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
         scores = prob.quantization_scores(q, sigma, QUANT_DRAWS, np.random.default_rng(0))
         cov_p = jtj_inv @ (scores.T @ scores / QUANT_DRAWS) @ jtj_inv
     values = prob.values(z)
-    cov = np.zeros((8, 8))
+    cov = np.zeros((len(PARAM_NAMES),) * 2)
     cov[np.ix_(prob.fitted, prob.fitted)] = cov_p
     half = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
     return OEResult(values=values, cov=cov,

@@ -49,11 +49,13 @@ from scipy.optimize import lsq_linear
 
 from identification.data import IdentificationError
 from identification.derivatives import acceleration_kernel, sg_window, wheel_kinematics
-from plant_fmu.reference import RobotParams, wheel_matrix
+from plant_fmu.reference import IDENTIFIED, Friction, RobotParams, wheel_matrix
 
-PARAM_NAMES = ("m", "Jz", "Jw", "D_theta", "fc1", "fc2", "fc3", "fc4")
-UNITS = {"m": "kg", "Jz": "kg m^2", "Jw": "kg m^2", "D_theta": "N m s/rad", "fc1": "N m",
-         "fc2": "N m", "fc3": "N m", "fc4": "N m"}
+PARAM_NAMES = IDENTIFIED
+"""The fitted parameters, in column order: m, Jz, Jw, D_theta, then the friction feed-forward
+parameters of :class:`plant_fmu.reference.Friction`."""
+N_INERTIAL = 4
+"""Columns before the feed-forward friction parameters (m, Jz, Jw, D_theta)."""
 VIF_MAX = 1e6
 """Largest accepted variance inflation factor: above it the part of a column independent of
 the others is below 0.1 % of its norm, at the level of sampling and integration errors."""
@@ -68,16 +70,8 @@ Z95 = 1.959963984540054
 
 def default_values(base: RobotParams) -> np.ndarray:
     """The parameters of ``base`` in PARAM_NAMES order."""
-    return np.array([base.m, base.Jz, base.Jw, base.D_theta, *base.fc], dtype=float)
-
-
-def params_with(base: RobotParams, values: Mapping[str, float]) -> RobotParams:
-    """``base`` with the PARAM_NAMES entries of ``values`` replaced."""
-    from dataclasses import replace
-
-    fc = tuple(float(values.get(f"fc{i + 1}", base.fc[i])) for i in range(4))
-    kw = {k: float(values[k]) for k in ("m", "Jz", "Jw", "D_theta") if k in values}
-    return replace(base, fc=fc, **kw)
+    values = base.values()
+    return np.array([values[n] for n in PARAM_NAMES], dtype=float)
 
 
 @dataclass(frozen=True)
@@ -146,12 +140,12 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     frac = np.arange(fine) / fine
     wf = (kin.w[:-1, None, :] + (kin.w[1:] - kin.w[:-1])[:, None, :] * frac[None, :, None])
     wf = np.concatenate([wf.reshape(-1, 4), kin.w[-1:]])
-    sgn_f = np.tanh(wf / geometry.w_eps)
+    reg_f = Friction.feedforward_regressors(wf, geometry.w_eps)    # (fine grid, 4, K)
     offsets = np.arange(-half * fine, half * fine + 1) / fine
     g_f = np.interp(offsets, np.arange(-half, half + 1), g) * (dt / fine)
-    coul = _windows(sgn_f, 2 * half * fine + 1, count, fine) @ g_f  # (count, 4)
+    coul = _windows(reg_f, 2 * half * fine + 1, count, fine) @ g_f  # (count, 4, K)
 
-    A = np.zeros((count, 3, 8))
+    A = np.zeros((count, 3, len(PARAM_NAMES)))
     A[:, 0, 0] = acc[:, 0] + cen[:, 0]
     A[:, 1, 0] = acc[:, 1] + cen[:, 1]
     A[:, 2, 1] = acc[:, 2]
@@ -159,11 +153,12 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     A[:, 1, 2] = 4.0 / r**2 * (acc[:, 1] + cen_w[:, 1])
     A[:, 2, 2] = 4.0 * a**2 / r**2 * acc[:, 2]
     A[:, :, 3] = visc @ f0 / r
-    A[:, :, 4:8] = f0.T[None, :, :] * coul[:, None, :] / r
+    A[:, :, N_INERTIAL:] = np.einsum("ik,cij->ckj", f0, coul) / r
     b = tq @ f0 / r
     A[:, 2, :] /= a                                # yaw rows in N like the others
     b[:, 2] /= a
-    return Regressor(A=A.reshape(3 * count, 8), b=b.reshape(3 * count), samples=samples)
+    return Regressor(A=A.reshape(3 * count, len(PARAM_NAMES)), b=b.reshape(3 * count),
+                     samples=samples)
 
 
 @dataclass
@@ -249,7 +244,7 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
             f"{source}: no excitation: the torques produce no generalized force "
             "((1/r) F^T tau = 0; only the [1, 1, -1, -1] component, which moves nothing)")
     values = defaults.copy()
-    estimated = np.ones(8, dtype=bool)
+    estimated = np.ones(len(PARAM_NAMES), dtype=bool)
     reasons: dict[str, str] = {}
     held: dict[str, float] = {}
     for name, val in fixed.items():
@@ -269,8 +264,8 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
         raise IdentificationError(f"{source}: no excitation: no parameter appears in the data")
     row_kind = np.tile([0, 0, 1], n_rows // 3)
     weights = np.ones(n_rows)
-    cond, vif = 1.0, np.full(8, np.nan)
-    sol = np.zeros(8)
+    cond = 1.0
+    sol = np.zeros(len(PARAM_NAMES))
     for _pass in range(2):
         # hold nearly dependent columns one at a time until every VIF is acceptable: of
         # the columns in the weakest direction, the one first in HOLD_ORDER
@@ -304,7 +299,7 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
         scale = np.linalg.norm(Aw, axis=0)
         As = Aw / scale
         z = _solve(As, rhs * weights)
-        sol = np.zeros(8)
+        sol = np.zeros(len(PARAM_NAMES))
         sol[idx] = z / scale
         e = rhs - A[:, idx] @ sol[idx]
         sig_t = float(np.sqrt(np.mean(e[row_kind == 0] ** 2)))
@@ -313,12 +308,12 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
         # must not swamp the other: weights differ by at most a factor 10
         floor = max(0.1 * max(sig_t, sig_r), 1e-12 * bnorm / np.sqrt(n_rows))
         weights = np.where(row_kind == 0, 1.0 / max(sig_t, floor), 1.0 / max(sig_r, floor))
-    vif = np.full(8, np.nan)
+    vif = np.full(len(PARAM_NAMES), np.nan)
     vif[idx] = v
     values[idx] = sol[idx]
     ew = (rhs - A[:, idx] @ sol[idx]) * weights
     cov_z = hac_covariance(As, ew, 3, lag)
-    cov = np.zeros((8, 8))
+    cov = np.zeros((len(PARAM_NAMES),) * 2)
     cov[np.ix_(idx, idx)] = cov_z / np.outer(scale, scale)
     half = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
     ci95 = np.column_stack([values - half, values + half])

@@ -15,7 +15,6 @@ accumulates every error of the free run and is the stricter test.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -26,7 +25,7 @@ from identification.regression import PARAM_NAMES, default_values
 from plant_fmu.reference import RobotParams, body_jacobian
 
 CHANNELS = ("w1", "w2", "w3", "w4", "x", "y", "phi")
-UNITS = ("rad/s",) * 4 + ("m", "m", "rad")
+CHANNEL_UNITS = ("rad/s",) * 4 + ("m", "m", "rad")
 
 
 def nrmse(y: np.ndarray, yhat: np.ndarray) -> float:
@@ -80,7 +79,7 @@ def free_run(params: RobotParams, data: IdentData, start: int,
         fw_steps = (0.5 * (fw[start:-1] + fw[start + 1:]))[:, None]
     states = sim.simulate(values[None], u0[:, None, None], data.tau[start:-1, :, None],
                           data.dt, n_sub, fw_steps)[:, :, 0, 0]           # (N, 9)
-    w_sim = states[:, 0:3] @ sim.f0_r.T
+    w_sim = states[:, 0:3] @ sim.dynamics.f0_r.T
     phi0 = pose_s[start, 2]
     c, s = np.cos(phi0), np.sin(phi0)
     x = pose_s[start, 0] + c * states[:, 6] - s * states[:, 7]
@@ -99,25 +98,3 @@ def validate(params: RobotParams, data: IdentData, description: str,
     fits = {name: nrmse(measured[:, i], simulated[:, i]) for i, name in enumerate(CHANNELS)}
     return ValidationResult(description=description, time=data.time[start:],
                             measured=measured, simulated=simulated, nrmse=fits)
-
-
-def plot_validation(result: ValidationResult, path: Path) -> None:
-    """Measured vs simulated channels, one panel each, saved to ``path`` (Agg backend)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(len(CHANNELS), 1, figsize=(9, 12), sharex=True)
-    for i, (ax, name) in enumerate(zip(axes, CHANNELS, strict=True)):
-        ax.plot(result.time, result.measured[:, i], "k-", lw=1.0, label="measured")
-        ax.plot(result.time, result.simulated[:, i], "r--", lw=1.0, label="simulated")
-        ax.set_ylabel(f"{name} [{UNITS[i]}]")
-        ax.set_title(f"{name}: NRMSE fit {result.nrmse[name]:.1f} %", fontsize=9, loc="right")
-        ax.grid(True, alpha=0.3)
-    axes[0].legend(loc="upper left", fontsize=8)
-    axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"Validation (free run): {result.description}", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)

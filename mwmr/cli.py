@@ -1,4 +1,4 @@
-"""The ``mwmr`` command line (DESIGN.md section 5a).
+"""The ``mwmr`` command line (docs/design.md §5a).
 
 Exit status: 0 success, 2 bad input (one-line reason on stderr), 1 failure during a run.
 """
@@ -10,7 +10,7 @@ import os
 import sys
 from pathlib import Path
 
-from controller.names import CONTROLLERS, OPEN_LOOP, parse_controller
+from controller.names import OPEN_LOOP, PAPER_CONTROLLERS, controller_names, parse_controller
 
 
 class BadInput(Exception):
@@ -35,18 +35,16 @@ def _scenario(args: argparse.Namespace):
 
 def _params(args: argparse.Namespace, scenario):
     """The controller's model: the plant's parameters; with ``--params FILE``, the file's
-    values over the nominal robot of DESIGN.md (geometry from the scenario)."""
-    from dataclasses import replace
-
+    values over the nominal robot (defaults of the parameter table, geometry from the
+    scenario)."""
     from mwmr.params import load_params
-    from plant_fmu.reference import RobotParams
+    from plant_fmu.reference import IDENTIFIED, RobotParams
 
-    true = RobotParams.from_fmu_names(scenario.plant.fmu_start_values())
+    true = scenario.plant.robot()
     if not args.params:
         return true
-    nominal = replace(RobotParams(), r=true.r, L=true.L, l=true.l, w_eps=true.w_eps,
-                      model_variant=true.model_variant)
-    return load_params(Path(args.params), nominal)
+    geometry = {k: v for k, v in true.values().items() if k not in IDENTIFIED}
+    return load_params(Path(args.params), RobotParams().with_values(geometry))
 
 
 def cmd_build_fmu(args: argparse.Namespace) -> int:
@@ -66,9 +64,16 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_settings(args: argparse.Namespace) -> int:
+    from scenarios.loader import describe_settings
+
+    print(describe_settings(_scenario(args)))
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    from controller.master import run_scenario
-    from controller.plots import all_figures
+    from mwmr.master import run_scenario
+    from mwmr.plots import all_figures
 
     scenario = _scenario(args)
     out = Path(args.out)
@@ -93,7 +98,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from mwmr.compare import compare
 
     scenario = _scenario(args)
-    compare(scenario, Path(args.out), controllers=args.controllers or list(CONTROLLERS),
+    compare(scenario, Path(args.out), controllers=args.controllers or list(PAPER_CONTROLLERS),
             params=_params(args, scenario), progress=not args.quiet, workers=args.workers)
     return 0
 
@@ -107,13 +112,14 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         raise BadInput(f"--workers must be >= 1, got {args.workers}")
     scenario = _scenario(args)
     montecarlo(scenario, Path(args.out), trials=args.trials,
-               controllers=args.controllers or list(CONTROLLERS), workers=args.workers,
+               controllers=args.controllers or list(PAPER_CONTROLLERS), workers=args.workers,
                scheduler=args.scheduler, progress=not args.quiet)
     return 0
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    from identification.identify import format_table, identify, write_results
+    from identification.identify import format_table, identify
+    from mwmr.identify import write_results
 
     fix = {}
     for item in args.fix or []:
@@ -175,11 +181,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("info", help="list the FMU's variables with units and start values")
     p.set_defaults(func=cmd_info)
 
+    p = sub.add_parser("settings", help="every scenario key with its value and meaning")
+    p.add_argument("scenario", nargs="?", default="lemniscate",
+                   help="scenario TOML file or packaged name (default lemniscate)")
+    p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                   help="override a scenario key (repeatable)")
+    p.set_defaults(func=cmd_settings)
+
     p = sub.add_parser("run", help="co-simulate one controller on a scenario")
     scenario_args(p)
     p.add_argument("--controller", default="smo-hetmpc", type=controller_name,
                    metavar="NAME",
-                   help=f"{', '.join(CONTROLLERS)} (default smo-hetmpc), any "
+                   help=f"{', '.join(PAPER_CONTROLLERS)} (default smo-hetmpc), any "
                    f"OBSERVER-TRIGGER such as eso-hetmpc, or {OPEN_LOOP} (plays the "
                    "scenario's [excitation] torques)")
     p.add_argument("--out", required=True, help="output folder")
@@ -190,7 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="all controllers on one scenario: Table 1, Figs. 2-6")
     scenario_args(p)
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS))
+    p.add_argument("--controllers", nargs="+", choices=controller_names(), metavar="NAME",
+                   help=f"default: {' '.join(PAPER_CONTROLLERS)}")
     p.add_argument("--params", help="parameter TOML for the controllers' model")
     workers_arg(p)
     p.set_defaults(func=cmd_compare)
@@ -199,7 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
     scenario_args(p)
     p.add_argument("--trials", type=int, default=30, help="number of trials (default 30)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS))
+    p.add_argument("--controllers", nargs="+", choices=controller_names(), metavar="NAME",
+                   help=f"default: {' '.join(PAPER_CONTROLLERS)}")
     workers_arg(p)
     p.add_argument("--scheduler", help="address of an existing Dask scheduler")
     p.set_defaults(func=cmd_montecarlo)
@@ -226,8 +241,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``mwmr`` console command."""
-    from controller.master import RunError
     from identification.data import IdentificationError
+    from mwmr.master import RunError
     from mwmr.params import ParamsError
     from plant_fmu.build import BuildError
     from scenarios.loader import ScenarioError

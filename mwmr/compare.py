@@ -6,11 +6,11 @@ from pathlib import Path
 
 import pandas as pd
 
-from controller.master import RunError
-from controller.names import CONTROLLERS
-from controller.plots import all_figures
-from mwmr.files import write_atomic, write_json_atomic
+from controller.names import PAPER_CONTROLLERS
+from mwmr.master import RunError
 from mwmr.parallel import Job, run_many
+from mwmr.plots import all_figures
+from plant_fmu.files import write_atomic, write_json_atomic
 from plant_fmu.reference import RobotParams
 
 #: observer-based controller -> the same controller without its observer (Table 1, note 2)
@@ -66,7 +66,7 @@ def compare(
     Each controller's log and metrics go to ``out_dir/NAME/``. Returns name -> metrics.
     """
     out_dir = Path(out_dir)
-    names = list(controllers or CONTROLLERS)
+    names = list(controllers or PAPER_CONTROLLERS)
     results = run_many([Job(scenario, n, out_dir / n, params) for n in names],
                        workers=workers, progress=progress, keep_logs=True, desc="controllers")
     failed = {n: r["error"] for n, r in zip(names, results, strict=True) if r["error"]}

@@ -22,12 +22,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from controller.compose import observer_settings
-from controller.observers import make_observer
-from controller.plots import disturbance_estimates
-from mwmr.files import write_atomic, write_json_atomic
+from controller.observers import build_observer
+from mwmr import plots
 from mwmr.parallel import Job, run_many
-from plant_fmu.reference import RobotParams
+from plant_fmu.files import write_atomic, write_json_atomic
 
 #: pose noise std [m, m, rad]: 1 mm goes with 0.002 rad (as in the identification issue)
 NOISE = {"0mm": (0.0, 0.0, 0.0), "1mm": (0.001, 0.001, 0.002), "5mm": (0.005, 0.005, 0.01)}
@@ -40,9 +38,10 @@ SHAPES = {
 #: SMO gains tuned once for noise (bench/tune_smo.py): per component, the linearized rate
 #: K1 K2 with the smallest estimate RMSE at 1 mm / 0.002 rad pose noise on the paper's
 #: lemniscate, over K1 K2 in {0.5, 1, 2, 5, 10, 25} /s: 5 /s for fx, fy and 0.5 /s for fw
-#: (paper: 25 /s). The switching term K3 is switched off (1e-9; the loader wants K3 > 0).
-TUNED_SMO = {"observer.smo_k1": 5.0, "observer.smo_k2": [1.0, 1.0, 0.1],
-             "observer.smo_k3": 1e-9}
+#: (paper: 25 /s). The switching term K3 is switched off (1e-9: it was tuned when K3 had to
+#: be > 0; kept so the study's numbers stay those of the tuning).
+TUNED_SMO = {"observer.smo.k1": 5.0, "observer.smo.k2": [1.0, 1.0, 0.1],
+             "observer.smo.k3": 1e-9}
 #: estimator row -> (observer kind, scenario overrides)
 ESTIMATORS = {
     "smo": ("smo", {}),
@@ -120,11 +119,11 @@ def estimator_study(scenario, out_dir: Path, progress: bool = True, quick: bool 
                        desc="estimator runs")
     failed = [r["error"] for r in results if r["error"]]
     if failed:
-        from controller.master import RunError
+        from mwmr.master import RunError
 
         raise RunError("; ".join(failed))
     shared, closed = results[:len(cases)], results[len(cases):]
-    params = RobotParams.from_fmu_names(scenario.plant.fmu_start_values())
+    params = scenario.plant.robot()
     open_rows, closed_rows = [], []
     for c, res in zip(cases, shared, strict=True):
         log = res["log"]
@@ -133,14 +132,15 @@ def estimator_study(scenario, out_dir: Path, progress: bool = True, quick: bool 
         estimates = {}
         for name, (kind, overrides) in ESTIMATORS.items():
             sc = scenarios[c].with_overrides(**overrides)
-            observer = make_observer(kind, params, observer_settings(sc))
+            observer = build_observer(kind, params, sc.observer, sc.sensors.pose_noise)
             est, cpu = replay(observer, log, sc.simulation.step)
             estimates[name] = est
             for comp, st in estimate_stats(times, est, truth).items():
                 open_rows.append({"noise": c[0], "shape": c[1], "estimator": name,
                                   "component": comp, **st, "cpu_us_per_update": cpu * 1e6})
-        disturbance_estimates(times, truth, estimates, out_dir / f"estimates_{c[0]}_{c[1]}.png",
-                              title=f"pose noise {c[0]}, disturbance {c[1]}")
+        plots.save(plots.disturbance_estimates(times, truth, estimates,
+                                               title=f"pose noise {c[0]}, disturbance {c[1]}"),
+                   out_dir / f"estimates_{c[0]}_{c[1]}.png")
     for (c, name), res in zip(rows_cl, closed, strict=True):
         m = res["metrics"]
         closed_rows.append({"noise": c[0], "shape": c[1], "estimator": name,

@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 from scipy import stats
 
-from controller.names import CONTROLLERS
-from mwmr.files import write_atomic, write_json_atomic
+from controller.names import PAPER_CONTROLLERS
+from mwmr import plots
 from mwmr.parallel import Job, run_many
+from plant_fmu.files import write_atomic, write_json_atomic
 
 
 def trial_scenario(scenario, i: int):
@@ -60,24 +60,6 @@ def summarize(rows: pd.DataFrame) -> dict:
     return summary
 
 
-def figure7(rows: pd.DataFrame, path: Path) -> Path:
-    """Fig. 7: IAE and ISE per axis across the trials, one box per controller."""
-    fig = Figure(figsize=(11, 6))
-    axes = fig.subplots(2, 3)
-    names = list(dict.fromkeys(rows["controller"]))
-    for col, axis in enumerate(("x", "y", "phi")):
-        for row_i, kind in enumerate(("iae", "ise")):
-            ax = axes[row_i, col]
-            data = [rows.loc[rows.controller == n, f"{kind}_{axis}"] for n in names]
-            ax.boxplot(data, tick_labels=names)
-            ax.set_title(f"{kind.upper()} {axis}")
-            ax.tick_params(axis="x", rotation=45, labelsize=7)
-            ax.grid(alpha=0.3)
-    fig.tight_layout()
-    write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
-    return path
-
-
 def format_table2(summary: dict) -> str:
     """Table 2 as text: mean [95 % CI] of TT, IAE and ISE per axis."""
 
@@ -110,7 +92,7 @@ def montecarlo(
     their message and left out of the statistics (the count is printed).
     """
     out_dir = Path(out_dir)
-    names = controllers or list(CONTROLLERS)
+    names = controllers or list(PAPER_CONTROLLERS)
     tasks = [(name, i) for name in names for i in range(1, trials + 1)]
     jobs = [Job(trial_scenario(scenario, i), name) for name, i in tasks]
     results = run_many(jobs, workers=workers, scheduler=scheduler, progress=progress,
@@ -121,7 +103,7 @@ def montecarlo(
     summary = summarize(good)
     write_atomic(out_dir / "trials.csv", lambda tmp: rows.to_csv(tmp, index=False))
     write_json_atomic(out_dir / "summary.json", summary)
-    fig = figure7(good, out_dir / "fig7_montecarlo.png")
+    fig = plots.save(plots.montecarlo(good), out_dir / "fig7_montecarlo.png")
     print(format_table2(summary))
     if len(good) < len(rows):
         print(f"{len(rows) - len(good)} trial(s) failed; see {out_dir / 'trials.csv'}")

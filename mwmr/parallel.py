@@ -31,7 +31,7 @@ class Job:
 def run_job(scenario_data: dict, controller: str, out_dir: str | None,
             params: RobotParams | None, fmu: str, keep_log: bool) -> dict:
     """Run one job (also the Dask task): ``{"metrics", "log", "error"}``."""
-    from controller.master import RunError, run_scenario
+    from mwmr.master import RunError, run_scenario
     from scenarios.loader import Scenario
 
     scenario = Scenario.from_dict(scenario_data)

@@ -1,14 +1,28 @@
-"""Parameter files for the controller's model (written by ``mwmr identify``)."""
+"""Parameter files for the controller's model (written by ``mwmr identify``).
+
+A parameter file is TOML with top-level keys among the identified parameters of the
+parameter table (``m Jz Jw D_theta fc1..fc4``); each is checked against the table's bound.
+"""
 
 from __future__ import annotations
 
 import tomllib
-from dataclasses import replace
 from pathlib import Path
 
-from plant_fmu.reference import RobotParams
+from pydantic import Field, ValidationError, create_model
 
-FITTED = ("m", "Jz", "Jw", "D_theta", "fc1", "fc2", "fc3", "fc4")
+from controller.settings import NonNegative, Positive, Settings
+from plant_fmu.reference import IDENTIFIED, PARAMETER, RobotParams
+from scenarios.loader import expected_text, show_value
+
+_BOUNDS = {"positive": Positive, "nonnegative": NonNegative}
+
+ParameterFile = create_model(
+    "ParameterFile", __base__=Settings,
+    **{n: (_BOUNDS[PARAMETER[n].bound] | None, Field(None, description=PARAMETER[n].description))
+       for n in IDENTIFIED},
+)
+"""The keys a parameter file may hold, each optional."""
 
 
 class ParamsError(ValueError):
@@ -16,26 +30,27 @@ class ParamsError(ValueError):
 
 
 def load_params(path: Path, base: RobotParams) -> RobotParams:
-    """``base`` with the values of the TOML file at ``path`` (top-level keys of FITTED).
+    """``base`` with the values of the TOML file at ``path``.
 
     Keys that are absent keep the base value (e.g. a parameter identify flagged as not
-    identifiable).
+    identifiable). Raises :class:`ParamsError` with one line naming the file and the key.
     """
     try:
-        data = tomllib.loads(Path(path).read_text())
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except OSError as exc:
         raise ParamsError(f"{path}: cannot read: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
+    except UnicodeDecodeError as exc:
+        raise ParamsError(f"{path}: not valid TOML: not UTF-8 ({exc.reason})") from None
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:
         raise ParamsError(f"{path}: not valid TOML: {exc}") from None
-    values = {}
-    for key, value in data.items():
-        if key not in FITTED:
-            raise ParamsError(f"{path}: unknown key {key!r}; allowed: {', '.join(FITTED)}")
-        if isinstance(value, bool) or not isinstance(value, int | float) or value < 0:
-            raise ParamsError(f"{path}: {key} must be a number >= 0, got {value!r}")
-        values[key] = float(value)
-    fc = tuple(values.pop(f"fc{i + 1}", base.fc[i]) for i in range(4))
-    params = replace(base, fc=fc, **values)
-    if params.m <= 0 or params.Jz <= 0:
-        raise ParamsError(f"{path}: m and Jz must be > 0")
-    return params
+    try:
+        values = ParameterFile.model_validate(data).model_dump(exclude_none=True)
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        key = ".".join(str(p) for p in error["loc"])
+        if error["type"] == "extra_forbidden":
+            raise ParamsError(f"{path}: unknown key {key!r}; allowed: "
+                              f"{', '.join(IDENTIFIED)}") from None
+        raise ParamsError(f"{path}: {key}: expected {expected_text(error)}, got "
+                          f"{show_value(error['input'])}") from None
+    return base.with_values(values)

@@ -24,6 +24,8 @@ import tempfile
 import zipfile
 from pathlib import Path
 
+from plant_fmu.files import write_atomic
+
 __all__ = ["BuildError", "build_fmu", "fmu_path", "cache_dir", "fmi_platform"]
 
 MODEL_IDENTIFIER = "MWMR"
@@ -178,28 +180,13 @@ def build_fmu(out: Path | None = None, force: bool = False) -> Path:
         with tempfile.TemporaryDirectory(prefix="mwmr-build-") as tmp:
             lib = Path(tmp) / f"{MODEL_IDENTIFIER}{ext}"
             _compile(compiler, lib)
-            fd, tmp_fmu = tempfile.mkstemp(dir=cdir, prefix=".tmp-", suffix=".fmu")
-            os.close(fd)
-            try:
-                _write_zip(Path(tmp_fmu), lib, platform_dir, ext)
-                os.replace(tmp_fmu, cached)
-            except BaseException:
-                Path(tmp_fmu).unlink(missing_ok=True)
-                raise
+            write_atomic(cached, lambda tmp_fmu: _write_zip(tmp_fmu, lib, platform_dir, ext))
 
     if out is None:
         return cached
     out = Path(out)
     target = out / f"{MODEL_IDENTIFIER}.fmu" if out.is_dir() else out
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_out = tempfile.mkstemp(dir=target.parent, prefix=".tmp-", suffix=".fmu")
-    os.close(fd)
-    try:
-        shutil.copyfile(cached, tmp_out)
-        os.replace(tmp_out, target)
-    except BaseException:
-        Path(tmp_out).unlink(missing_ok=True)
-        raise
+    write_atomic(target, lambda tmp: shutil.copyfile(cached, tmp))
     return target
 
 

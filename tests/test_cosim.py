@@ -12,9 +12,9 @@ import time
 import numpy as np
 import pandas as pd
 import pytest
+from controller.master import LOG_COLUMNS, RunError, run_scenario
 
 from controller.compose import Measurement, build_controller
-from controller.master import LOG_COLUMNS, RunError, run_scenario
 from mwmr.cli import main
 from plant_fmu.reference import RobotParams
 from scenarios.loader import load_scenario, scenario_path

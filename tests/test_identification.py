@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-
 from controller.master import run_scenario
+
 from identification.data import IdentificationError, from_frame, load_log
 from identification.derivatives import acceleration_kernel, sg, sg_window, wheel_kinematics
 from identification.identify import format_table, identify, write_results

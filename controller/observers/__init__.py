@@ -5,51 +5,57 @@
 * :class:`EKFObserver` - filterpy EKF with ``f`` as an augmented random walk.
 
 All follow :class:`DisturbanceObserver` (``reset(pose)``, ``update(pose, wheel_speed, dt)``,
-``estimate``); :func:`make_observer` builds one from a kind name and :class:`ObserverSettings`.
+``estimate``) and build themselves from their ``Settings`` (``from_settings``).
+
+Adding an observer: a module with a :class:`DisturbanceObserver` subclass (``name``,
+``Settings``, ``_reset``, ``_update``), one line in :data:`OBSERVERS`, and its tests. The
+scenario's ``[observer.NAME]`` section, the controller names ``NAME-TRIGGER`` and the
+command line's lists follow from the registry.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
+from pydantic import Field, create_model
+
+from controller.settings import Settings
 from plant_fmu.reference import RobotParams
 
-from .base import DisturbanceObserver, ObserverDiverged, ObserverSettings, wrap_angle
+from .base import DisturbanceObserver, ObserverDiverged, wrap_angle
 from .ekf import EKFObserver, encoder_pose_noise, pose_residual
 from .eso import ExtendedStateObserver
 from .smo import SlidingModeObserver
 
 __all__ = [
-    "OBSERVER_KINDS",
+    "OBSERVERS",
     "DisturbanceObserver",
     "EKFObserver",
     "ExtendedStateObserver",
     "ObserverDiverged",
     "ObserverSettings",
     "SlidingModeObserver",
+    "build_observer",
     "encoder_pose_noise",
-    "make_observer",
     "pose_residual",
     "wrap_angle",
 ]
 
-#: The kinds :func:`make_observer` knows ("none": no observer).
-OBSERVER_KINDS = ("none", "smo", "eso", "ekf")
+OBSERVERS: dict[str, type[DisturbanceObserver]] = {
+    cls.name: cls for cls in (SlidingModeObserver, ExtendedStateObserver, EKFObserver)
+}
+"""The observers by name (the first part of a controller name, e.g. ``smo-hetmpc``)."""
+
+ObserverSettings = create_model(
+    "ObserverSettings", __base__=Settings,
+    __doc__="The ``[observer]`` section: one ``[observer.NAME]`` table per observer.",
+    **{name: (cls.Settings, Field(default_factory=cls.Settings))
+       for name, cls in OBSERVERS.items()},
+)
 
 
-def make_observer(kind: str, params: RobotParams,
-                  settings: ObserverSettings | None = None) -> DisturbanceObserver | None:
-    """The observer for ``kind`` in :data:`OBSERVER_KINDS` (``None`` for "none").
-
-    ``settings`` defaults to :class:`ObserverSettings` (the paper's SMO gains).
-    """
-    s = ObserverSettings() if settings is None else settings
-    key = str(kind).strip().lower()
-    if key == "none":
-        return None
-    if key == "smo":
-        return SlidingModeObserver(params, s.smo_k1, s.smo_k2, s.smo_k3, substeps=s.substeps)
-    if key == "eso":
-        return ExtendedStateObserver(params, s.eso_bandwidth, substeps=s.substeps)
-    if key == "ekf":
-        return EKFObserver(params, q_f=s.ekf_q_f, pose_std=s.ekf_pose_std, q_pose=s.ekf_q_pose)
-    raise ValueError(f"unknown observer kind {kind!r}; expected one of "
-                     f"{', '.join(OBSERVER_KINDS)}")
+def build_observer(name: str, params: RobotParams, section: ObserverSettings,
+                   pose_noise: Sequence[float]) -> DisturbanceObserver:
+    """The observer called ``name`` (a key of :data:`OBSERVERS`) from the ``[observer]``
+    section; ``pose_noise`` is the scenario's declared pose noise std ``[m, m, rad]``."""
+    return OBSERVERS[name].from_settings(params, getattr(section, name), pose_noise)

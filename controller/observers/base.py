@@ -31,16 +31,20 @@ further ``update`` raising again, until :meth:`DisturbanceObserver.reset`.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from collections.abc import Sequence
+from typing import Annotated, Any, ClassVar
 
 import numpy as np
+from pydantic import BeforeValidator
 
+from controller.settings import NonNegative, Positive, Settings, Vector
 from plant_fmu.reference import RobotParams, body_jacobian, rotation
 
 __all__ = [
     "DisturbanceObserver",
+    "Gain",
+    "GainOrZero",
     "ObserverDiverged",
-    "ObserverSettings",
     "wrap_angle",
 ]
 
@@ -64,35 +68,18 @@ class ObserverDiverged(RuntimeError):
         self.time_index = time_index
 
 
-@dataclass(frozen=True)
-class ObserverSettings:
-    """Observer parameters for :func:`controller.observers.make_observer`.
-
-    smo_k1, smo_k2, smo_k3: SMO gains of eq. (28), diagonal entries (scalars or 3-tuples); the
-    paper's ``K1 = K2 = 5 I``, ``K3 = 0.001 I``.  substeps: sub-steps per update for the SMO
-    and ESO (DESIGN.md section 4 pitfall).  eso_bandwidth: ESO pole ``w0`` [1/s].  ekf_q_f:
-    spectral density of the EKF's disturbance random walk [(m/s)^2/s]; ekf_pose_std: the
-    measurement noise standard deviations ``[m, m, rad]``; ekf_q_pose: per-step pose process
-    noise variances ``[m^2, m^2, rad^2]`` (``None``: a small floor).
-    """
-
-    smo_k1: float | tuple[float, float, float] = 5.0
-    smo_k2: float | tuple[float, float, float] = 5.0
-    smo_k3: float | tuple[float, float, float] = 0.001
-    substeps: int = 10
-    eso_bandwidth: float = 5.0
-    ekf_q_f: float = 1e-4
-    ekf_pose_std: tuple[float, float, float] = (1e-4, 1e-4, 1e-4)
-    ekf_q_pose: float | tuple[float, float, float] | None = None
+def _gain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return (value,) * 3
+    return value
 
 
-def as_gain(name: str, value: float | np.ndarray, allow_zero: bool = False) -> np.ndarray:
-    """A diagonal gain given as a scalar or a 3-vector, as a (3,) array, checked positive."""
-    g = np.broadcast_to(np.asarray(value, dtype=float), (3,)).copy()
-    if not np.all(np.isfinite(g)) or np.any(g < 0.0) or (not allow_zero and np.any(g == 0.0)):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name} must be finite and {bound} (scalar or 3 entries), got {value!r}")
-    return g
+Gain = Annotated[Vector(Positive, 3), BeforeValidator(_gain)]
+"""A diagonal observer gain: a number > 0 (all three entries) or 3 numbers > 0."""
+GainOrZero = Annotated[Vector(NonNegative, 3), BeforeValidator(_gain)]
+"""A diagonal gain that may be zero (a switched-off term)."""
 
 
 class DisturbanceObserver(ABC):
@@ -103,7 +90,18 @@ class DisturbanceObserver(ABC):
     divergence (see the module docstring).
     """
 
-    name: str = "abstract"
+    name: ClassVar[str] = "abstract"
+
+    class Settings(Settings):
+        """The observer's settings, the scenario's ``[observer.NAME]`` subsection."""
+
+    @classmethod
+    def from_settings(cls, params: RobotParams, settings: Settings,
+                      pose_noise: Sequence[float]) -> DisturbanceObserver:
+        """The observer for its ``[observer.NAME]`` settings. ``pose_noise``: the pose
+        noise standard deviations the scenario declares ``[m, m, rad]`` (for observers with
+        a noise model)."""
+        return cls(params, **settings.model_dump())
 
     def __init__(self, params: RobotParams, divergence_limit: float = 1e3) -> None:
         if not (np.isfinite(divergence_limit) and divergence_limit > 0.0):

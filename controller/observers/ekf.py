@@ -1,9 +1,10 @@
 """Extended Kalman filter baseline: the pose augmented with the disturbance as a random walk.
 
 State ``x = [x, y, phi, fx, fy, fw]`` (6,): world-frame pose and body-frame disturbance ``f``
-of eq. (23-24).  Built on ``filterpy.kalman.ExtendedKalmanFilter``; the prediction is
-nonlinear and done here (filterpy's ``predict()`` is linear in ``F`` and ``B``), the update is
-filterpy's ``update`` with an angle-wrapping residual.
+of eq. (23-24).  Built on ``filterpy.kalman.ExtendedKalmanFilter`` through its extension points: the
+filter's ``predict_x`` is overridden with the nonlinear propagation below (filterpy's own
+``predict`` then propagates the covariance with the Jacobian ``F``), and ``update`` is
+filterpy's with an angle-wrapping residual.
 
 Process model over one interval ``dt`` with the average wheel speeds ``w`` (eq. 24, midpoint
 rotation):
@@ -28,9 +29,13 @@ does not stiffen the start).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+from pydantic import Field, TypeAdapter
 
+from controller.settings import NonNegative, Positive, Vector
 from plant_fmu.reference import RobotParams
 
 from .base import DisturbanceObserver, wrap_angle
@@ -43,6 +48,7 @@ F_PRIOR_STD = 0.3
 POSE_NOISE_FLOOR = 1e-4
 
 _H = np.hstack([np.eye(3), np.zeros((3, 3))])
+_POSE_STD = TypeAdapter(Vector(Positive, 3))
 
 
 def pose_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
@@ -64,6 +70,29 @@ def encoder_pose_noise(params: RobotParams, quantum: float) -> np.ndarray:
     return q2 * params.r**2 / 4.0 * np.array([1.0, 1.0, 1.0 / params.a**2])
 
 
+class PoseDisturbanceEKF(ExtendedKalmanFilter):
+    """filterpy's EKF with the nonlinear prediction of this module (``predict_x``).
+
+    transition: ``(x, w, dt) -> (x', F)``, the propagation and its Jacobian at ``x``;
+    :meth:`predict` takes ``u = (w, dt)``. The posterior covariance is kept symmetric.
+    """
+
+    def __init__(self, transition: Callable[[np.ndarray, np.ndarray, float],
+                                            tuple[np.ndarray, np.ndarray]]) -> None:
+        super().__init__(dim_x=6, dim_z=3)
+        self.transition = transition
+
+    def predict_x(self, u: tuple[np.ndarray, float] = (np.zeros(4), 0.0)) -> None:
+        """``x = g(x, w)`` and the Jacobian ``F`` at the prior ``x`` (filterpy's hook)."""
+        w, dt = u
+        self.x, self.F = self.transition(np.asarray(self.x, dtype=float).reshape(-1), w, dt)
+
+    def update(self, z: np.ndarray, **kwargs) -> None:
+        """filterpy's update, then ``P`` made exactly symmetric."""
+        super().update(z, **kwargs)
+        self.P = 0.5 * (self.P + self.P.T)
+
+
 class EKFObserver(DisturbanceObserver):
     """EKF with state ``[x, y, phi, fx, fy, fw]`` (see the module docstring).
 
@@ -74,29 +103,37 @@ class EKFObserver(DisturbanceObserver):
 
     name = "ekf"
 
+    class Settings(DisturbanceObserver.Settings):
+        """``[observer.ekf]``; the measurement noise is the scenario's ``sensors.pose_noise``,
+        never below ``r_floor``."""
+
+        q_f: Positive = Field(1e-4, description="random-walk density of f [(m/s)^2/s]")
+        r_floor: Positive = Field(1e-4, description="smallest measurement std [m, m, rad]")
+        q_pose: Vector(NonNegative, 3) | None = Field(
+            None, description="per-step pose process variances [m^2, m^2, rad^2]; "
+            "none: (1e-4)^2")
+
+    @classmethod
+    def from_settings(cls, params: RobotParams, settings: Settings,
+                      pose_noise: Sequence[float]) -> EKFObserver:
+        """The EKF with ``R`` from the declared pose noise, floored at ``r_floor``."""
+        std = tuple(max(s, settings.r_floor) for s in pose_noise)
+        return cls(params, q_f=settings.q_f, pose_std=std, q_pose=settings.q_pose)
+
     def __init__(self, params: RobotParams, q_f: float = 1e-4,
-                 pose_std: tuple[float, float, float] | np.ndarray = (1e-4, 1e-4, 1e-4),
-                 q_pose: float | np.ndarray | None = None,
+                 pose_std: Sequence[float] = (1e-4, 1e-4, 1e-4),
+                 q_pose: Sequence[float] | None = None,
                  divergence_limit: float = 1e3) -> None:
         super().__init__(params, divergence_limit)
-        q_f = float(q_f)
-        if not (np.isfinite(q_f) and q_f > 0.0):
-            raise ValueError(f"q_f must be finite and > 0, got {q_f!r}")
-        std = np.broadcast_to(np.asarray(pose_std, dtype=float), (3,)).copy()
-        if not (np.all(np.isfinite(std)) and np.all(std > 0.0)):
-            raise ValueError(f"pose_std must be finite and > 0, got {pose_std!r}")
-        if q_pose is None:
-            qp = np.full(3, POSE_NOISE_FLOOR**2)
-        else:
-            qp = np.broadcast_to(np.asarray(q_pose, dtype=float), (3,)).copy()
-            if not (np.all(np.isfinite(qp)) and np.all(qp >= 0.0)):
-                raise ValueError(f"q_pose must be finite and >= 0, got {q_pose!r}")
-        self.q_f = q_f
+        s = self.Settings(q_f=q_f, q_pose=q_pose)
+        std = np.array(_POSE_STD.validate_python(tuple(pose_std)))
+        self.q_f = s.q_f
         self.pose_std = std
-        self.q_pose = qp
+        self.q_pose = (np.full(3, POSE_NOISE_FLOOR**2) if s.q_pose is None
+                       else np.array(s.q_pose))
         #: measurement noise covariance R = diag(pose_std^2)
         self.R_meas = np.diag(std**2)
-        self.ekf = ExtendedKalmanFilter(dim_x=6, dim_z=3)
+        self.ekf = PoseDisturbanceEKF(self.transition)
         self._reset(np.zeros(3))
 
     def _reset(self, z: np.ndarray) -> None:
@@ -130,17 +167,10 @@ class EKFObserver(DisturbanceObserver):
     def _update(self, z_prev: np.ndarray, z_new: np.ndarray, w: np.ndarray,
                 dt: float) -> np.ndarray:
         ekf = self.ekf
-        # predict (nonlinear, done here)
-        x_pred, F = self.transition(np.asarray(ekf.x, dtype=float).reshape(-1), w, dt)
-        ekf.F = F
         ekf.Q = self.process_noise(dt)
-        ekf.x = x_pred
-        ekf.P = F @ ekf.P @ F.T + ekf.Q
-        ekf.x_prior, ekf.P_prior = ekf.x.copy(), ekf.P.copy()
-        # update (filterpy), heading residual wrapped
+        ekf.predict(u=(w, dt))
         ekf.update(z_new, HJacobian=lambda _x: _H, Hx=lambda x: x[:3], R=self.R_meas,
                    residual=pose_residual)
-        ekf.P = 0.5 * (ekf.P + ekf.P.T)
         return np.asarray(ekf.x[3:6], dtype=float).copy()
 
     @property

@@ -20,7 +20,9 @@ multiplier is ``1 - w0 h`` (double), stable for ``w0 h < 2`` and monotone for ``
 from __future__ import annotations
 
 import numpy as np
+from pydantic import Field
 
+from controller.settings import Positive, PositiveInt
 from plant_fmu.reference import RobotParams
 
 from .base import DisturbanceObserver
@@ -37,17 +39,18 @@ class ExtendedStateObserver(DisturbanceObserver):
 
     name = "eso"
 
+    class Settings(DisturbanceObserver.Settings):
+        """``[observer.eso]``."""
+
+        bandwidth: Positive = Field(5.0, description="w0, both error poles at -w0 [1/s]")
+        substeps: PositiveInt = Field(10, description="Euler sub-steps per update")
+
     def __init__(self, params: RobotParams, bandwidth: float = 5.0, substeps: int = 10,
                  divergence_limit: float = 1e3) -> None:
         super().__init__(params, divergence_limit)
-        bandwidth = float(bandwidth)
-        if not (np.isfinite(bandwidth) and bandwidth > 0.0):
-            raise ValueError(f"bandwidth must be finite and > 0, got {bandwidth!r}")
-        if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) \
-                or substeps < 1:
-            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
-        self.bandwidth = bandwidth
-        self.substeps = int(substeps)
+        s = self.Settings(bandwidth=bandwidth, substeps=substeps)
+        self.bandwidth = s.bandwidth
+        self.substeps = s.substeps
         self.z_hat = np.zeros(3)  # estimated pose
         self.d_hat = np.zeros(3)  # estimated world-frame disturbance D f
         self.error = np.zeros(3)  # z - z_hat at the last sample

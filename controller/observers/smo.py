@@ -34,10 +34,12 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+from pydantic import Field
 
+from controller.settings import PositiveInt
 from plant_fmu.reference import RobotParams
 
-from .base import DisturbanceObserver, as_gain
+from .base import DisturbanceObserver, Gain, GainOrZero
 
 __all__ = ["SlidingModeObserver"]
 
@@ -51,18 +53,22 @@ class SlidingModeObserver(DisturbanceObserver):
 
     name = "smo"
 
+    class Settings(DisturbanceObserver.Settings):
+        """``[observer.smo]``: the gains of eq. (28) (paper: K1 = K2 = 5, K3 = 0.001)."""
+
+        k1: Gain = Field((5.0,) * 3, description="K1, diagonal")
+        k2: Gain = Field((5.0,) * 3, description="K2, diagonal [1/m, 1/m, 1/rad]")
+        k3: GainOrZero = Field((0.001,) * 3, description="K3 of the switching term, diagonal")
+        substeps: PositiveInt = Field(10, description="Euler sub-steps per update")
+
     def __init__(self, params: RobotParams, k1: float | np.ndarray = 5.0,
                  k2: float | np.ndarray = 5.0, k3: float | np.ndarray = 0.001,
                  substeps: int = 10, exponent_limit: float = 50.0,
                  divergence_limit: float = 1e3) -> None:
         super().__init__(params, divergence_limit)
-        if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) \
-                or substeps < 1:
-            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
-        self.k1 = as_gain("k1", k1)
-        self.k2 = as_gain("k2", k2)
-        self.k3 = as_gain("k3", k3, allow_zero=True)
-        self.substeps = int(substeps)
+        s = self.Settings(k1=k1, k2=k2, k3=k3, substeps=substeps)
+        self.k1, self.k2, self.k3 = np.array(s.k1), np.array(s.k2), np.array(s.k3)
+        self.substeps = s.substeps
         self.exponent_limit = float(exponent_limit)
         self.z_hat = np.zeros(3)  # estimated pose (eq. 28), heading continuous
         self.s = np.zeros(3)  # sliding variable at the last sample (eq. 27)

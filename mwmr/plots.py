@@ -1,7 +1,9 @@
-"""Figures of the paper (Figs. 2-6) from one or several run logs.
+"""Figures: the paper's Figs. 2-6 from run logs, disturbance estimates, identification.
 
-Every function takes ``runs``: controller name -> log DataFrame (``controller.master``'s
-``log.csv``), so one run and a comparison of several share the same code.
+Every figure function returns a :class:`matplotlib.figure.Figure` (no pyplot state, usable
+in a notebook); :func:`save` writes one atomically. The run figures take ``runs``:
+controller name -> log DataFrame (``log.csv`` of :mod:`mwmr.master`), so one run and a
+comparison of several share the same code.
 """
 
 from __future__ import annotations
@@ -12,17 +14,19 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from mwmr.files import write_atomic
+from identification.validate import CHANNEL_UNITS, CHANNELS, ValidationResult
+from plant_fmu.files import write_atomic
 
 AXES = (("x", "m"), ("y", "m"), ("phi", "rad"))
 
 
-def _save(fig: Figure, path: Path) -> Path:
-    write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
+def save(fig: Figure, path: Path, dpi: int = 110) -> Path:
+    """Write ``fig`` as a PNG at ``path``, atomically; returns the path."""
+    write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi))
     return path
 
 
-def trajectory(runs: dict[str, pd.DataFrame], path: Path) -> Path:
+def trajectory(runs: dict[str, pd.DataFrame]) -> Figure:
     """Fig. 2: the path in the plane against the reference."""
     fig = Figure(figsize=(6.5, 4.5))
     ax = fig.subplots()
@@ -33,10 +37,10 @@ def trajectory(runs: dict[str, pd.DataFrame], path: Path) -> Path:
     ax.set(xlabel="x [m]", ylabel="y [m]", title="Trajectory tracking", aspect="equal")
     ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=4)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
-def errors(runs: dict[str, pd.DataFrame], path: Path) -> Path:
+def errors(runs: dict[str, pd.DataFrame]) -> Figure:
     """Fig. 3: tracking errors over time, per axis."""
     fig = Figure(figsize=(7, 6.5))
     axes = fig.subplots(3, 1, sharex=True)
@@ -47,10 +51,10 @@ def errors(runs: dict[str, pd.DataFrame], path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, ncol=3)
     axes[-1].set_xlabel("time [s]")
-    return _save(fig, path)
+    return fig
 
 
-def iae(runs: dict[str, pd.DataFrame], path: Path) -> Path:
+def iae(runs: dict[str, pd.DataFrame]) -> Figure:
     """Fig. 4: integral of the absolute tracking error over time, per axis."""
     fig = Figure(figsize=(10, 3.4))
     axes = fig.subplots(1, 3)
@@ -63,11 +67,11 @@ def iae(runs: dict[str, pd.DataFrame], path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
 def disturbance_estimates(times: np.ndarray, truth: np.ndarray,
-                          estimates: dict[str, np.ndarray], path: Path, title: str = "") -> Path:
+                          estimates: dict[str, np.ndarray], title: str = "") -> Figure:
     """Disturbance estimates (name -> (N, 3) array of fx, fy, fw) against the truth (N, 3)."""
     fig = Figure(figsize=(7, 6.5))
     axes = fig.subplots(3, 1, sharex=True)
@@ -82,20 +86,20 @@ def disturbance_estimates(times: np.ndarray, truth: np.ndarray,
         axes[0].set_title(title)
     axes[0].legend(fontsize=8, ncol=3)
     axes[-1].set_xlabel("time [s]")
-    return _save(fig, path)
+    return fig
 
 
-def disturbance(runs: dict[str, pd.DataFrame], path: Path) -> Path:
+def disturbance(runs: dict[str, pd.DataFrame]) -> Figure:
     """Fig. 5: the estimates of the runs that have an observer against the true disturbance."""
     first = next(iter(runs.values()))
     hats = ["fx_hat", "fy_hat", "fw_hat"]
     estimates = {name: log[hats].to_numpy() for name, log in runs.items()
                  if np.any(log[hats].to_numpy() != 0)}
     return disturbance_estimates(first["time"].to_numpy(), first[["fx", "fy", "fw"]].to_numpy(),
-                                 estimates, path)
+                                 estimates)
 
 
-def triggers(runs: dict[str, pd.DataFrame], path: Path) -> Path:
+def triggers(runs: dict[str, pd.DataFrame]) -> Figure:
     """Fig. 6: trigger instants (top) and the intervals between them (bottom)."""
     fig = Figure(figsize=(7, 5.5))
     (top, bottom) = fig.subplots(2, 1, sharex=True)
@@ -110,18 +114,54 @@ def triggers(runs: dict[str, pd.DataFrame], path: Path) -> Path:
     bottom.set(xlabel="time [s]", ylabel="interval [s]")
     bottom.legend(fontsize=8, ncol=3)
     bottom.grid(alpha=0.3)
-    return _save(fig, path)
+    return fig
+
+
+def has_estimates(runs: dict[str, pd.DataFrame]) -> bool:
+    """Whether any run has a disturbance estimate (an observer), i.e. a Fig. 5."""
+    return any(np.any(log[["fx_hat", "fy_hat", "fw_hat"]].to_numpy() != 0)
+               for log in runs.values())
 
 
 def all_figures(runs: dict[str, pd.DataFrame], out_dir: Path) -> list[Path]:
-    """Write Figs. 2-6 into ``out_dir``; returns the paths."""
+    """Write Figs. 2-6 into ``out_dir`` (Fig. 5 only with an observer); returns the paths."""
     out_dir = Path(out_dir)
-    paths = [
-        trajectory(runs, out_dir / "fig2_trajectory.png"),
-        errors(runs, out_dir / "fig3_errors.png"),
-        iae(runs, out_dir / "fig4_iae.png"),
-        triggers(runs, out_dir / "fig6_triggers.png"),
-    ]
-    if any(np.any(log[["fx_hat", "fy_hat", "fw_hat"]].to_numpy() != 0) for log in runs.values()):
-        paths.append(disturbance(runs, out_dir / "fig5_disturbance.png"))
-    return paths
+    figures = {"fig2_trajectory.png": trajectory, "fig3_errors.png": errors,
+               "fig4_iae.png": iae, "fig6_triggers.png": triggers}
+    if has_estimates(runs):
+        figures["fig5_disturbance.png"] = disturbance
+    return [save(make(runs), out_dir / name) for name, make in figures.items()]
+
+
+def montecarlo(rows: pd.DataFrame) -> Figure:
+    """Fig. 7: IAE and ISE per axis across the trials, one box per controller."""
+    fig = Figure(figsize=(11, 6))
+    axes = fig.subplots(2, 3)
+    names = list(dict.fromkeys(rows["controller"]))
+    for col, axis in enumerate(("x", "y", "phi")):
+        for row_i, kind in enumerate(("iae", "ise")):
+            ax = axes[row_i, col]
+            data = [rows.loc[rows.controller == n, f"{kind}_{axis}"] for n in names]
+            ax.boxplot(data, tick_labels=names)
+            ax.set_title(f"{kind.upper()} {axis}")
+            ax.tick_params(axis="x", rotation=45, labelsize=7)
+            ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def validation(result: ValidationResult) -> Figure:
+    """Identification: measured against simulated channels of a free run, one panel each."""
+    fig = Figure(figsize=(9, 12))
+    axes = fig.subplots(len(CHANNELS), 1, sharex=True)
+    for i, (ax, name) in enumerate(zip(axes, CHANNELS, strict=True)):
+        ax.plot(result.time, result.measured[:, i], "k-", lw=1.0, label="measured")
+        ax.plot(result.time, result.simulated[:, i], "r--", lw=1.0, label="simulated")
+        ax.set_ylabel(f"{name} [{CHANNEL_UNITS[i]}]")
+        ax.set_title(f"{name}: NRMSE fit {result.nrmse[name]:.1f} %", fontsize=9, loc="right")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"Validation (free run): {result.description}", fontsize=10)
+    fig.tight_layout()
+    return fig

@@ -1,4 +1,10 @@
-"""Writing result files whole or not at all."""
+"""Writing files whole or not at all: the one atomic writer.
+
+Everything that writes a result (the FMU build, figures, JSON, CSV tables, parameter files)
+goes through :func:`write_atomic`: the file appears complete under its name, or the earlier
+file stays as it was. It lives here, in the lowest package, so the FMU build can use it; the
+other packages return data and the ``mwmr`` commands write it.
+"""
 
 from __future__ import annotations
 

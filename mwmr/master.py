@@ -21,8 +21,8 @@ from tqdm import tqdm
 
 from controller.compose import Measurement, build_controller
 from controller.metrics import compute_metrics
-from mwmr.files import write_json_atomic
 from plant_fmu.build import fmu_path
+from plant_fmu.files import write_json_atomic
 from plant_fmu.instance import PlantError, PlantInstance
 from plant_fmu.reference import RobotParams
 
@@ -90,7 +90,7 @@ def run_scenario(
     sim = scenario.simulation
     steps = int(round(sim.duration / sim.step))
     plant_values = scenario.plant.fmu_start_values()
-    params = params or RobotParams.from_fmu_names(plant_values)
+    params = params or scenario.plant.robot()
     ctrl = build_controller(controller, scenario, params)
     sensors = Sensors(scenario.sensors.pose_noise, scenario.sensors.encoder_counts, sim.step,
                       sim.seed)
