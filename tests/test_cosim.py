@@ -55,8 +55,14 @@ def test_tracks_lemniscate_without_disturbance(nodist):
 
 def test_disturbed_lemniscate_trigger_ordering(paper_comparison):
     m = paper_comparison
-    assert m["mpc"]["triggers"] >= m["etmpc"]["triggers"] >= m["hetmpc"]["triggers"]
-    assert m["hetmpc"]["triggers"] < m["mpc"]["triggers"]
+    # Periodic MPC solves at every step: exactly the 160 s / 0.1 s = 1600 steps of the run.
+    assert m["mpc"]["triggers"] == m["mpc"]["steps"] == 1600
+    # ETMPC skips the steps where the plant stays within etmpc_epsilon of its last
+    # prediction, so it solves strictly fewer times; HETMPC also waits while the error is
+    # small or settled (C and F of eq. 20): strictly fewer again (the paper's ordering
+    # MPC > ETMPC > HETMPC).
+    assert m["etmpc"]["triggers"] < m["mpc"]["triggers"]
+    assert m["hetmpc"]["triggers"] < m["etmpc"]["triggers"]
     for name in m:
         assert m[name]["qp_failures"] == 0
 

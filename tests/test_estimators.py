@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import matplotlib.image
 import pandas as pd
 import pytest
 
@@ -58,7 +59,18 @@ def test_summary_and_outputs(study):
     opened = pd.read_csv(study / "open_loop.csv")
     assert {"rmse", "settling_s", "chattering_per_s", "cpu_us_per_update"} <= set(opened.columns)
     assert (opened.cpu_us_per_update > 0).all()
-    assert (study / "estimates_5mm_paper.png").exists()
+    # --quick: the paper disturbance at 0 and 5 mm noise; 4 estimators, 3 components each
+    assert len(closed) == 2 * 4 and set(closed.noise) == {"0mm", "5mm"}
+    assert len(opened) == 2 * 4 * 3 and set(opened["shape"]) == {"paper"}
+    # 40 s at T = 0.1 s is 400 steps: at least one solve per Np = 5 steps, at most every step
+    assert closed.triggers.between(400 // 5, 400).all(), closed.triggers.tolist()
+    # the figure: a PNG that decodes, a readable size, coloured data lines on it
+    png = study / "estimates_5mm_paper.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = matplotlib.image.imread(png)
+    assert img.ndim == 3 and min(img.shape[:2]) >= 300, img.shape
+    rgb = img[..., :3]
+    assert (rgb.max(axis=-1) - rgb.min(axis=-1) > 0.2).sum() > 100  # 0 on empty axes
 
 
 def test_same_seed_same_summary(tmp_path):

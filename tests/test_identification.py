@@ -14,6 +14,7 @@ import tomllib
 from dataclasses import replace
 from pathlib import Path
 
+import matplotlib.image
 import numpy as np
 import pandas as pd
 import pytest
@@ -224,10 +225,15 @@ def test_body_simulator_matches_reference():
 # --------------------------------------------------------------------------- accuracy
 
 
-def test_noise_free_log_within_one_percent(clean_result):
+def test_noise_free_log_within_0_001_percent(clean_result):
+    # The README's claim for a noise-free FMU log: all 8 parameters within 0.001 % (1e-5
+    # relative), asserted as claimed. The fit is deterministic (no noise, fixed FMU, fixed
+    # seedless solver), so there is no run-to-run scatter to allow for; what remains is the
+    # error floor of the FMU's integrator against the output-error RK4 and the SG filter:
+    # measured 7.5e-6 (Jz), 5.7e-6 (Jw), <= 1e-6 for the others, 1.3x under the claim.
     for name, p in clean_result.parameters.items():
         assert p.identifiable, (name, p.reason)
-        assert p.value == pytest.approx(truth(name), rel=0.01), name
+        assert p.value == pytest.approx(truth(name), rel=1e-5), name
     assert clean_result.output_error is not None and clean_result.output_error.success
     assert all(v > 99.0 for v in clean_result.validation.nrmse.values())
     assert clean_result.notes == []
@@ -392,11 +398,20 @@ def test_json_matches_schema_and_toml_loads(noisy_result, tmp_path):
         assert isinstance(entry["value"], float), name
         assert isinstance(entry["identifiable"], bool)
         lo, hi = entry["ci95"]
-        assert isinstance(lo, float) and isinstance(hi, float) and lo <= entry["value"] <= hi
+        assert isinstance(lo, float) and isinstance(hi, float)
+        # the file holds the fit's own interval, and (identifiable) it contains the truth
+        assert (entry["value"], lo, hi) == (noisy_result.parameters[name].value,
+                                            *noisy_result.parameters[name].ci95), name
+        assert (not entry["identifiable"]) or lo <= truth(name) <= hi, (name, lo, hi)
         assert "reason" in entry
     val = doc["validation"]
     assert set(val["nrmse_percent"]) == {"w1", "w2", "w3", "w4", "x", "y", "phi"}
-    assert (out.parent / val["plot"]).stat().st_size > 1000
+    plot = out.parent / val["plot"]
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = matplotlib.image.imread(plot)
+    assert img.ndim == 3 and min(img.shape[:2]) >= 300, img.shape
+    rgb = img[..., :3]  # coloured pixels: the data lines (0 on empty axes, black and grey)
+    assert (rgb.max(axis=-1) - rgb.min(axis=-1) > 0.2).sum() > 100
     toml_path = out.with_suffix(".toml")
     data = tomllib.loads(toml_path.read_text())
     identifiable = {n for n, e in doc["parameters"].items() if e["identifiable"]}

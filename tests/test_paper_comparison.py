@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import matplotlib.image
 import numpy as np
 import pandas as pd
 import pytest
@@ -16,16 +17,37 @@ from scenarios.loader import load_scenario, scenario_path
 OBSERVER_BASED = ("eso-etmpc", "smo-hetmpc", "ekf-hetmpc")
 
 
-def test_compare_writes_summary_table_and_figures(paper_comparison_dir, paper_comparison):
+def assert_png_figure(path, min_side=300):
+    """path is a PNG that decodes, at least min_side pixels a side, with data drawn on it:
+    coloured pixels (axes, ticks, grid and text are black or grey, 0 coloured pixels on
+    empty axes; any drawn data line is hundreds)."""
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", path
+    img = matplotlib.image.imread(path)
+    assert img.ndim == 3 and min(img.shape[:2]) >= min_side, (path, img.shape)
+    rgb = img[..., :3]
+    assert (rgb.max(axis=-1) - rgb.min(axis=-1) > 0.2).sum() > 100, path
+
+
+def test_compare_writes_summary_table_and_figures(paper_comparison_dir, paper_comparison,
+                                                 paper_comparison_logs):
     assert set(paper_comparison) == {"mpc", "etmpc", "hetmpc", "eso-etmpc", "smo-hetmpc",
                                      "ekf-hetmpc"}
     table = pd.read_csv(paper_comparison_dir / "table1.csv", index_col="controller")
-    assert table.loc["smo-hetmpc", "triggers"] == paper_comparison["smo-hetmpc"]["triggers"]
+    # Recomputed from each run's log.csv (DESIGN.md 5): TT = number of solves, IAE = sum of
+    # |true pose - reference| T, with T from the scenario.
+    step = load_scenario(scenario_path("lemniscate")).simulation.step
+    solves = {n: int(log.triggered.sum()) for n, log in paper_comparison_logs.items()}
+    for name, log in paper_comparison_logs.items():
+        assert table.loc[name, "triggers"] == solves[name] == paper_comparison[name]["triggers"]
+        for axis in ("x", "y"):
+            iae = np.abs(log[f"{axis}_true"] - log[f"{axis}_ref"]).sum() * step
+            assert table.loc[name, f"iae_{axis}"] == pytest.approx(iae, rel=1e-12), name
+            assert paper_comparison[name]["iae"][axis] == pytest.approx(iae, rel=1e-12), name
     assert table.loc["hetmpc", "improvement_pct"] == pytest.approx(
-        100 * (1 - paper_comparison["hetmpc"]["triggers"] / paper_comparison["mpc"]["triggers"]))
+        100 * (1 - solves["hetmpc"] / solves["mpc"]))
     for fig in ("fig2_trajectory", "fig3_errors", "fig4_iae", "fig5_disturbance",
                 "fig6_triggers"):
-        assert (paper_comparison_dir / f"{fig}.png").stat().st_size > 10_000
+        assert_png_figure(paper_comparison_dir / f"{fig}.png")
 
 
 @pytest.mark.parametrize("other", ["hetmpc", "etmpc", "mpc"])
@@ -91,14 +113,19 @@ def test_montecarlo_dask_equals_serial(tmp_path):
     s = saved["smo-hetmpc"]
     assert set(s) == {"triggers", "iae", "ise"}
     assert set(s["iae"]) == {"x", "y", "phi"}
-    lo, hi = s["iae"]["x"]["ci95"]
-    assert lo <= s["iae"]["x"]["mean"] <= hi
     trials = pd.read_csv(tmp_path / "dask" / "trials.csv")
     assert len(trials) == 6 and set(trials.trial) == {1, 2, 3}
+    # Table 2's mean [95 % CI] recomputed from the three trials' IAE x in trials.csv:
+    # centred on their mean, half width t s / sqrt(3) with t(0.975, 2) = 4.302653 (t table).
+    iae_x = trials.loc[trials.controller == "smo-hetmpc", "iae_x"].to_numpy()
+    lo, hi = s["iae"]["x"]["ci95"]
+    assert s["iae"]["x"]["mean"] == pytest.approx(iae_x.mean(), rel=1e-12)
+    assert (lo + hi) / 2 == pytest.approx(iae_x.mean(), rel=1e-12)
+    assert (hi - lo) / 2 == pytest.approx(4.302653 * iae_x.std(ddof=1) / np.sqrt(3), rel=1e-6)
     # eq. (36): a larger disturbance scale i/10 gives a larger error without an observer
     het = trials[trials.controller == "hetmpc"].sort_values("trial")
     assert het.iae_x.is_monotonic_increasing
-    assert (tmp_path / "dask" / "fig7_montecarlo.png").exists()
+    assert_png_figure(tmp_path / "dask" / "fig7_montecarlo.png")
 
 
 def test_montecarlo_bad_trials_exits_2(capsys, tmp_path):

@@ -113,7 +113,13 @@ def test_repeated_or_decreasing_step_raises(policy):
         policy.decide(1, vec(), vec())
     with pytest.raises(ValueError):
         policy.decide(0, vec(), vec())
-    assert policy.decide(2, vec(1.0), vec(1.0)) in (True, False)  # still usable afterwards
+    # Still usable afterwards, the rejected calls changed nothing: k = 2 is inside the horizon
+    # of the last solve and both events hold (periodic: always; ETMPC: ||pe|| = 1 > 0.1;
+    # hybrid: C 1 > 0.1 and F ||e(2) - e(1)|| = 1 > 0.01), so it fires as an event at t_k = 2.
+    # Before: periodic fired at 0 and 1; ETMPC and hybrid at 0 only (k = 1 had zero errors).
+    assert policy.decide(2, vec(1.0), vec(1.0)) is True
+    assert policy.last_reason == "event" and policy.last_solve == 2
+    assert policy.solves == (3 if isinstance(policy, PeriodicTrigger) else 2)
 
 
 def test_norm_choice_matters_etmpc():
