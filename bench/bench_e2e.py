@@ -1,7 +1,7 @@
 """End-to-end wall time of the 160 s lemniscate per controller (one process, serial).
 
 Usage: python bench/bench_e2e.py [--repeat 3]. Prints, per controller, the median wall
-time over the repeats, the MPC solves and the median per-solve time. Target (issue 3):
+time over the repeats, the MPC solves and the median per-solve time. Target:
 the periodic-MPC lemniscate <= 15 s, median solve <= 5 ms.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import statistics
 
-from controller.master import run_scenario
+from mwmr.master import run_scenario
 
 from controller.names import CONTROLLERS
 from plant_fmu.build import fmu_path

@@ -1,7 +1,7 @@
 """Cost of one co-simulation step of the plant FMU through fmpy.fmi2.FMU2Slave.
 
 One iteration = setReal of the 7 inputs + doStep (T = 0.1 s, h_max = 1 ms, i.e. 100 RK4
-sub-steps, DESIGN.md section 3) + getReal of the 14 outputs, timed with perf_counter_ns.
+sub-steps, docs/design.md §3) + getReal of the 14 outputs, timed with perf_counter_ns.
 Two ways of calling are measured:
 
 * ``api``: FMU2Slave.setReal / doStep / getReal (fmpy builds ctypes arrays on every call);

@@ -1,4 +1,4 @@
-"""Benchmark of ``mwmr identify`` (DESIGN.md section 6) on a 60 s, 100 Hz excitation log.
+"""Benchmark of ``mwmr identify`` (docs/design.md §6) on a 60 s, 100 Hz excitation log.
 
 Run by hand: ``python bench/bench_identify.py [--noise] [--seconds 60] [--tracemalloc]``.
 Prints the wall time of each stage (reading the log, linear regression, output error,
@@ -21,7 +21,7 @@ import tracemalloc
 from pathlib import Path
 
 import pandas as pd
-from controller.master import run_scenario
+from mwmr.master import run_scenario
 
 from identification.data import load_log
 from identification.identify import format_table, identify_data

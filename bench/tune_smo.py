@@ -9,7 +9,7 @@ Usage: python bench/tune_smo.py
 from __future__ import annotations
 
 import numpy as np
-from controller.master import run_scenario
+from mwmr.master import run_scenario
 
 from controller.compose import observer_settings
 from controller.observers import make_observer

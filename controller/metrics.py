@@ -1,4 +1,4 @@
-"""Run metrics (DESIGN.md section 5): IAE, ISE per axis, triggers, solve times."""
+"""Run metrics (docs/design.md §5): IAE, ISE per axis, triggers, solve times."""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 State ``x = [x, y, phi, vx, vy, vphi]`` (pose in the world frame and the wheel-driven world
 velocity ``v``), input ``u = tau - Fc(w)`` (eq. 12: the torques with the Coulomb friction
 removed; the controller adds ``Fc_hat(w)`` back as a feed-forward). The continuous model is
-(DESIGN.md section 2; the physics lives in :mod:`plant_fmu.reference`, imported, not copied)::
+(docs/design.md §2; the physics lives in :mod:`plant_fmu.reference`, imported, not copied)::
 
     p_dot = v + R(phi) f_hat
     v_dot = Mq^-1 (1/r) F(phi)^T (u - D_theta F(phi) v / r) - c vphi [vy, -vx, 0]
@@ -43,7 +43,7 @@ N_U = 4
 DISCRETIZATIONS = ("euler", "zoh")
 """Accepted values of ``method`` in :func:`discretize`."""
 
-# S v = [vy, -vx, 0]: the gyroscopic direction of DESIGN.md section 2 (F^T Fdot = 4 vphi S).
+# S v = [vy, -vx, 0]: the gyroscopic direction of docs/design.md §2 (F^T Fdot = 4 vphi S).
 _GYRO_S = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
 
 
@@ -51,8 +51,8 @@ def input_matrix(phi: float, p: RobotParams) -> np.ndarray:
     """Velocity block of B in eq. (13): ``Mq^-1 F(phi)^T / r``, 3x4.
 
     Maps the four wheel inputs ``u`` [N m] to the world-frame acceleration ``v_dot``. It is the
-    Newton-Euler equivalent of the paper's ``r F+(phi) M^-1`` (they agree exactly, DESIGN.md
-    section 2).
+    Newton-Euler equivalent of the paper's ``r F+(phi) M^-1`` (they agree exactly,
+    docs/design.md §2.2).
     """
     F = wheel_matrix(phi, p.a)
     return (F.T / p.r) / np.diag(mass_matrix(p))[:, None]
@@ -109,9 +109,8 @@ def discretize(
       * ``"euler"``: the paper's eq. (16), ``G = E + T A``, ``H = T B`` (E: identity);
       * ``"zoh"``: exact zero-order hold of the frozen model, ``G = exp(A T)``,
         ``H = int_0^T exp(A s) ds B``, through python-control's ``c2d`` (the project's
-        linear-systems library; about 0.15 ms per call against 0.02 ms for a bare
-        ``scipy.linalg.expm`` of the augmented matrix, identical to 1e-12; kept because it
-        is under 10 % of a ~2 ms QP solve, see ``bench/bench_mpc_solve.py``).
+        linear-systems library; ``bench/bench_mpc_solve.py`` measures its cost beside the
+        QP solve).
 
     A: (n, n), B: (n, m), T: sampling time [s] (> 0).
     """
@@ -132,7 +131,7 @@ def disturbance_offset(phi: float, f_hat: np.ndarray | None, T: float) -> np.nda
     """Known additive term ``d`` (6,) of ``x_{k+1} = G x_k + H u_k + d``.
 
     ``d = [T R(phi) f_hat, 0, 0, 0]``: the body-frame disturbance estimate (eq. 23-24) moves
-    the pose only (DESIGN.md section 4, ``p_{k+1} = p_k + T (v_k + R f_hat)``). ``phi`` is
+    the pose only (docs/design.md §4, ``p_{k+1} = p_k + T (v_k + R f_hat)``). ``phi`` is
     frozen at the trigger instant like in ``B``. For ``"euler"`` this is eq. (16) applied to
     ``p_dot = v + R f_hat``; for ``"zoh"`` it is also exact for the frozen model, because the
     pose columns of ``A`` are zero: ``int_0^T exp(A s) ds`` acts as ``T E`` on the pose rows

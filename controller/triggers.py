@@ -31,7 +31,7 @@ from typing import Annotated, Any, ClassVar, Literal
 import numpy as np
 from pydantic import Field, PlainSerializer, PlainValidator, create_model
 
-from controller.settings import Positive, Settings
+from controller.settings import NonNegative, Settings
 
 __all__ = [
     "TRIGGERS",
@@ -84,6 +84,9 @@ class TriggerPolicy(ABC):
 
     def __init__(self, horizon: int, norm: float = 2.0, components: str = "pose",
                  **thresholds: float) -> None:
+        """horizon: Np (the scenario's ``controller.horizon``, validated there); norm: p,
+        1, 2 or inf; components: "pose" or "full"; thresholds: the fields of
+        :class:`Settings`, validated by it."""
         self.horizon = int(horizon)
         self.norm = _norm(norm)
         self.components = components
@@ -99,7 +102,7 @@ class TriggerPolicy(ABC):
         """The policy for the scenario's ``[trigger]`` section (its own subsection and the
         shared norm and components)."""
         own = getattr(section, cls.name, None)
-        return cls(horizon, section.norm, section.states,
+        return cls(horizon, norm=section.norm, components=section.states,
                    **(own.model_dump() if own is not None else {}))
 
     def reset(self) -> None:
@@ -181,11 +184,11 @@ class ETMPCTrigger(TriggerPolicy):
     class Settings(Settings):
         """``[trigger.etmpc]``."""
 
-        epsilon: Positive = Field(0.01, description="||x - x*||_p > epsilon fires [m, rad]")
+        epsilon: NonNegative = Field(0.01, description="||x - x*||_p > epsilon fires [m, rad]")
 
-    def __init__(self, horizon: int, norm: float = 2.0, components: str = "pose",
-                 **thresholds: float) -> None:
-        super().__init__(horizon, norm, components, **thresholds)
+    def __init__(self, horizon: int, epsilon: float, norm: float = 2.0,
+                 components: str = "pose") -> None:
+        super().__init__(horizon, norm, components, epsilon=epsilon)
         self.epsilon = self.settings.epsilon
 
     def _event(self, k: int, error: np.ndarray, prediction_error: np.ndarray | None) -> bool:
@@ -218,14 +221,15 @@ class HybridTrigger(TriggerPolicy):
     class Settings(Settings):
         """``[trigger.hetmpc]``."""
 
-        epsilon: Positive = Field(0.05, description="condition C: ||e||_p > epsilon")
-        sigma: Positive = Field(0.005, description="condition F: ||e(s) - e(s-T)||_p > sigma")
+        epsilon: NonNegative = Field(0.05, description="condition C: ||e||_p > epsilon")
+        sigma: NonNegative = Field(0.005, description="condition F: ||e(s) - e(s-T)||_p > sigma")
         f_from_second_step: bool = Field(
             False, description="the literal reading of eq. (20b): F only from t_k + 2T")
 
-    def __init__(self, horizon: int, norm: float = 2.0, components: str = "pose",
-                 **thresholds: float) -> None:
-        super().__init__(horizon, norm, components, **thresholds)
+    def __init__(self, horizon: int, epsilon: float, sigma: float, norm: float = 2.0,
+                 components: str = "pose", f_from_second_step: bool = False) -> None:
+        super().__init__(horizon, norm, components, epsilon=epsilon, sigma=sigma,
+                         f_from_second_step=f_from_second_step)
         self.epsilon = self.settings.epsilon
         self.sigma = self.settings.sigma
         self.f_from_second_step = self.settings.f_from_second_step

@@ -1,6 +1,6 @@
 """The co-simulation master: drives the plant FMU through FMPy's ``FMU2Slave``.
 
-Each communication step (DESIGN.md section 5): read the FMU's outputs, pass them through
+Each communication step (docs/design.md §5): read the FMU's outputs, pass them through
 the sensor model, step the controller, log one row (flushed at once, so an interrupted run
 leaves a readable log), set ``tau1..tau4`` and the disturbance ``fx fy fw``, ``doStep``.
 """
@@ -43,7 +43,7 @@ class RunError(RuntimeError):
 
 @dataclass
 class RunResult:
-    """A finished run: its log as a DataFrame and its metrics (DESIGN.md section 5)."""
+    """A finished run: its log as a DataFrame and its metrics (docs/design.md §5)."""
 
     log: pd.DataFrame
     metrics: dict
@@ -107,8 +107,8 @@ def run_scenario(
     cpu = 0.0
     wall0 = time.perf_counter()
     failure = None
-    # The controller's matrices are 6 x 6: BLAS threads only add synchronization (one
-    # thread: the periodic-MPC lemniscate 13.3 s -> 5.0 s wall on 2 cores, bench_e2e.py).
+    # The controller's matrices are 6 x 6: BLAS threads only add synchronization
+    # (bench/bench_e2e.py measures the difference).
     try:
         with (threadpool_limits(limits=1, user_api="blas"),
               open(out / "log.csv", "w", newline="") as fh):

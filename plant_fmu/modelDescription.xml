@@ -1,5 +1,5 @@
 <?xml version="1.0" encoding="UTF-8"?>
-<!-- The MWMR plant FMU (DESIGN.md sections 2 and 3). Value references must match src/model.h. -->
+<!-- The MWMR plant FMU (docs/design.md §2 and §3). Value references must match src/model.h. -->
 <fmiModelDescription fmiVersion="2.0" modelName="MWMR"
   guid="{6d9157db-4380-4ed7-9d56-179535b5b70a}"
   description="Mecanum-wheeled mobile robot plant: Newton-Euler dynamics with viscous and Coulomb wheel friction and a body-frame velocity disturbance (paper eq. 10, 11, 23-24)"
@@ -107,7 +107,7 @@
     <!-- 19 --> <ScalarVariable name="vphi0" valueReference="49" causality="parameter" variability="fixed" initial="exact" description="initial yaw rate">
       <Real unit="rad/s" start="0.0"/>
     </ScalarVariable>
-    <!-- 20 --> <ScalarVariable name="model_variant" valueReference="0" causality="parameter" variability="fixed" initial="exact" description="0: Newton-Euler dynamics (DESIGN.md section 2); 1: the paper's eq. (10)">
+    <!-- 20 --> <ScalarVariable name="model_variant" valueReference="0" causality="parameter" variability="fixed" initial="exact" description="0: Newton-Euler dynamics (docs/design.md §2); 1: the paper's eq. (10)">
       <Integer start="0"/>
     </ScalarVariable>
     <!-- 21 --> <ScalarVariable name="tau1" valueReference="24" causality="input" variability="continuous" description="motor torque on wheel 1">

@@ -280,7 +280,6 @@ def show_value(value: Any) -> str:
 def expected_text(error: Mapping[str, Any]) -> str:
     """What the value should have been, from one pydantic error."""
     kind, ctx = error["type"], error.get("ctx", {})
-    integer = isinstance(error.get("input"), int) and "int" in kind
     phrases = {
         "float_type": "a number", "float_parsing": "a number", "finite_number": "a finite number",
         "int_type": "an integer", "int_parsing": "an integer", "int_from_float": "an integer",
@@ -294,12 +293,12 @@ def expected_text(error: Mapping[str, Any]) -> str:
         op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<",
               "less_than_equal": "<="}[kind]
         limit = next(iter(ctx.values()))
-        return f"{'an integer' if integer else 'a number'} {op} {limit:g}"
+        return f"{'an integer' if isinstance(limit, int) else 'a number'} {op} {limit:g}"
     if kind in ("too_short", "too_long"):
         n = ctx.get("min_length", ctx.get("max_length"))
         return f"a list of {n} entries"
     if kind == "literal_error":
-        return f"one of {ctx['expected']}"
+        return "one of " + str(ctx["expected"]).replace(" or ", ", ")
     if kind == "value_error":
         return str(ctx.get("error", error["msg"])).removeprefix("expected ")
     return error["msg"]
@@ -447,6 +446,10 @@ def _apply_override(raw: dict[str, Any], key: str, value: Any, label: str, origi
                                 "expected a key of the form section.key")
         table[part] = dict(current)
         table = table[part]
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    elif isinstance(value, np.generic):
+        value = value.item()
     table[parts[-1]] = value
 
 

@@ -1,4 +1,4 @@
-"""Shared fixtures: the plant FMU built once per session (plant_fmu.build, DESIGN.md section 3)
+"""Shared fixtures: the plant FMU built once per session (plant_fmu.build, docs/design.md §3)
 and a thin co-simulation driver around ``fmpy.fmi2.FMU2Slave`` that captures log messages."""
 
 from __future__ import annotations

@@ -12,10 +12,10 @@ import time
 import numpy as np
 import pandas as pd
 import pytest
-from controller.master import LOG_COLUMNS, RunError, run_scenario
 
 from controller.compose import Measurement, build_controller
 from mwmr.cli import main
+from mwmr.master import LOG_COLUMNS, RunError, run_scenario
 from plant_fmu.reference import RobotParams
 from scenarios.loader import load_scenario, scenario_path
 
@@ -44,7 +44,7 @@ def test_tracks_lemniscate_without_disturbance(nodist):
     assert np.all(np.abs(taus) <= 2.0 + 1e-12)
     assert m["triggers"] == m["steps"] == 1600
     assert m["qp_failures"] == 0
-    # files: a log with the documented columns and the metrics of DESIGN.md section 5
+    # files: a log with the documented columns and the metrics of docs/design.md §5
     assert list(pd.read_csv(out / "log.csv").columns) == LOG_COLUMNS
     saved = json.loads((out / "metrics.json").read_text())
     for key in ("controller", "steps", "triggers", "iae", "ise", "mpc_solve_ms",

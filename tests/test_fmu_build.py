@@ -1,4 +1,4 @@
-"""Build, packaging and model description of the plant FMU (DESIGN.md section 3)."""
+"""Build, packaging and model description of the plant FMU (docs/design.md §3)."""
 
 from __future__ import annotations
 

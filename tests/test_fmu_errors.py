@@ -1,5 +1,5 @@
 """Bad calls answer fmi2Error with a message through the logger callback, and the process
-(and, where it makes sense, the instance) carries on (DESIGN.md section 3)."""
+(and, where it makes sense, the instance) carries on (docs/design.md §3)."""
 
 from __future__ import annotations
 

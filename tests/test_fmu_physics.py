@@ -1,4 +1,4 @@
-"""Physical checks of the compiled FMU (DESIGN.md section 2) that need no reference solver."""
+"""Physical checks of the compiled FMU (docs/design.md §2) that need no reference solver."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The compiled FMU against the numpy reference (plant_fmu/reference.py, DESIGN.md section 2).
+"""The compiled FMU against the numpy reference (plant_fmu/reference.py, docs/design.md §2).
 
 Co-Simulation: RK4 with sub-steps of h_max inside doStep. The default h_max = 1 ms is not
 accurate to 1e-6 m when wheels reverse: the smooth Coulomb friction tanh(w / w_eps) with

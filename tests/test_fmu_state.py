@@ -1,5 +1,5 @@
 """FMU state get/set/serialize (roll-back for a master) and instance independence
-(DESIGN.md section 3)."""
+(docs/design.md §3)."""
 
 from __future__ import annotations
 

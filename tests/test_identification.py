@@ -1,4 +1,4 @@
-"""Identification (DESIGN.md section 6): accuracy, verdicts, bad logs, files, closed loop.
+"""Identification (docs/design.md §6): accuracy, verdicts, bad logs, files, closed loop.
 
 The accuracy tests identify from logs of the real FMU: ``scenarios/excitation.toml`` played
 open loop by the co-simulation master (:func:`fmu_log`), with the scenario's ``[sensors]``
@@ -18,15 +18,16 @@ import matplotlib.image
 import numpy as np
 import pandas as pd
 import pytest
-from controller.master import run_scenario
 
 from identification.data import IdentificationError, from_frame, load_log
 from identification.derivatives import acceleration_kernel, sg, sg_window, wheel_kinematics
-from identification.identify import format_table, identify, write_results
+from identification.identify import format_table, identify
 from identification.output_error import BodySimulator
 from identification.regression import PARAM_NAMES, build_regressor, default_values
 from identification.validate import nrmse
 from mwmr.cli import main
+from mwmr.identify import write_results
+from mwmr.master import run_scenario
 from mwmr.params import load_params
 from plant_fmu.reference import (
     RobotParams,
@@ -141,7 +142,7 @@ def truth(name: str) -> float:
 
 
 def test_body_rows_equal_world_equation_of_design_section_6():
-    """The regressor rows are R(phi)^T times the world-frame equation of DESIGN.md 6."""
+    """The regressor rows are R(phi)^T times the world-frame equation of docs/design.md §6."""
     rng = np.random.default_rng(3)
     p = TRUE
     r, a = p.r, p.a

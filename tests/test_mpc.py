@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cvxpy as cp
 import numpy as np
 import pytest
 import scipy.linalg
@@ -20,10 +21,10 @@ from controller.model import (
     model_derivative,
     viscous_matrix,
 )
-from controller.mpc import MPC, MPCSettings, MPCSolution
+from controller.mpc import MPC, U_MAX_FLOOR, MPCSolution
+from controller.settings import MPCSettings
 from plant_fmu.reference import (
     RobotParams,
-    coulomb,
     rotation,
     state_derivative,
     velocity_derivative,
@@ -33,7 +34,7 @@ from scenarios.loader import load_scenario, scenario_path
 
 T = 0.1
 NP = 5
-TAU_MAX = 2.0  # the plant's torque limit (DESIGN.md section 2)
+TAU_MAX = 2.0  # the plant's torque limit (docs/design.md §2)
 
 # A state with nonzero phi and velocities and an input that also turns the robot.
 X_TEST = np.array([0.4, -0.3, 0.8, 0.3, -0.2, 0.5])
@@ -52,8 +53,8 @@ def assert_prediction_consistent(sol: MPCSolution, mpc: MPC, x0: np.ndarray,
                                  f_hat: np.ndarray | None = None) -> None:
     """x_pred follows x_{j+1} = G x_j + H u_j + d with the (G, H, d) of this trigger."""
     s = mpc.settings
-    G, H = discretize(*linearize(x0, mpc.params), s.step, s.discretization)
-    d = disturbance_offset(x0[2], f_hat, s.step)
+    G, H = discretize(*linearize(x0, mpc.params), mpc.step, s.discretization)
+    d = disturbance_offset(x0[2], f_hat, mpc.step)
     assert sol.x_pred is not None and sol.u is not None
     np.testing.assert_allclose(sol.x_pred[0], x0, atol=1e-9)
     for j in range(s.horizon):
@@ -190,7 +191,7 @@ def test_solve_near_reference_respects_bounds(mpc: MPC) -> None:
     assert sol.solve_ms > 0.0 and sol.cost is not None and sol.cost >= 0.0
     s = mpc.settings
     tol = 1e-6  # interior-point tolerance
-    assert np.all(np.abs(sol.u) <= np.asarray(s.u_max) + tol)
+    assert np.all(np.abs(sol.u) <= mpc.u_max + tol)
     du = np.diff(np.vstack([u_prev, sol.u]), axis=0)
     assert np.all(np.abs(du) <= s.du_max + tol)
     assert sol.max_slack is not None and sol.max_slack < 1e-6
@@ -207,7 +208,7 @@ def test_bounds_are_active_for_a_far_reference(mpc: MPC) -> None:
     sol = mpc.solve(x0, ref, u_prev)
     assert sol.ok, sol.status
     s = mpc.settings
-    assert np.all(np.abs(sol.u) <= np.asarray(s.u_max) + 1e-6)
+    assert np.all(np.abs(sol.u) <= mpc.u_max + 1e-6)
     du = np.diff(np.vstack([u_prev, sol.u]), axis=0)
     assert np.all(np.abs(du) <= s.du_max + 1e-6)
     assert np.isclose(np.abs(du).max(), s.du_max, atol=1e-5)  # the rate bound binds
@@ -229,7 +230,7 @@ def test_disturbance_moves_the_predicted_pose(mpc: MPC) -> None:
     sol = mpc.solve(x0, near_reference(x0), np.zeros(4), f_hat)
     assert sol.ok, sol.status
     s = mpc.settings
-    G, H = discretize(*linearize(x0, mpc.params), s.step, s.discretization)
+    G, H = discretize(*linearize(x0, mpc.params), mpc.step, s.discretization)
     assert sol.x_pred is not None and sol.u is not None
     shift = T * rotation(x0[2]) @ f_hat
     for j in range(NP):
@@ -263,19 +264,25 @@ def test_failures_are_reported_not_raised(mpc: MPC, monkeypatch: pytest.MonkeyPa
     sol = mpc.solve(x0, ref, np.zeros(4), np.array([np.inf, 0.0, 0.0]))
     assert not sol.ok and "f_hat" in sol.status
 
-    sol = mpc.solve(x0, ref[:3], np.zeros(4))
-    assert not sol.ok and "reference" in sol.status and "shape" in sol.status
+    # A wrong shape is a programming error: it raises instead of becoming a counted failure.
+    with pytest.raises(ValueError, match="reference has shape"):
+        mpc.solve(x0, ref[:3], np.zeros(4))
 
-    unknown = MPC(RobotParams(), MPCSettings(solver="NO_SUCH_SOLVER"))
-    sol = unknown.solve(x0, ref, np.zeros(4))
-    assert not sol.ok and "solver error" in sol.status and "NO_SUCH_SOLVER" in sol.status
+    # A solver that fails (injected: Clarabel does not fail on this QP) is a failed solve...
+    def solver_fails(*_a: object, **_k: object) -> None:
+        raise cp.error.SolverError("Solver 'CLARABEL' failed")
 
-    def explode(*_a: object, **_k: object) -> None:
+    monkeypatch.setattr(mpc.problem, "solve", solver_fails)
+    sol = mpc.solve(x0, ref, np.zeros(4))
+    assert not sol.ok and "solver error" in sol.status and "CLARABEL" in sol.status
+
+    # ... but any other exception is a bug and propagates.
+    def bug(*_a: object, **_k: object) -> None:
         raise ArithmeticError("boom")
 
-    monkeypatch.setattr(mpc.problem, "solve", explode)
-    sol = mpc.solve(x0, ref, np.zeros(4))
-    assert not sol.ok and "ArithmeticError" in sol.status and "boom" in sol.status
+    monkeypatch.setattr(mpc.problem, "solve", bug)
+    with pytest.raises(ArithmeticError, match="boom"):
+        mpc.solve(x0, ref, np.zeros(4))
     monkeypatch.undo()
     # The MPC is still usable after failures, without recompiling.
     assert mpc.solve(x0, ref, np.zeros(4)).ok
@@ -302,9 +309,15 @@ def test_settings_are_validated() -> None:
         MPCSettings(Q=(1.0, 2.0))
     with pytest.raises(ValueError, match="discretization"):
         MPCSettings(discretization="rk4")
-    s = MPCSettings.for_torque_limit(RobotParams(), TAU_MAX, horizon=7)
-    assert s.horizon == 7
-    np.testing.assert_allclose(s.u_max, [1.90, 1.88, 1.91, 1.89])
+    with pytest.raises(ValueError, match="a solver CVXPY has installed"):
+        MPCSettings(solver="NO_SUCH_SOLVER")
+    assert MPCSettings(solver="clarabel").solver == "CLARABEL"
+    assert MPCSettings(R=0.5).R == (0.5,) * 4
+    # the input bound leaves room for each wheel's Coulomb feed-forward, floored above 0
+    mpc = MPC(RobotParams(), MPCSettings(torque_limit=TAU_MAX, horizon=1))
+    np.testing.assert_allclose(mpc.u_max, [1.90, 1.88, 1.91, 1.89])
+    tight = MPC(RobotParams(), MPCSettings(torque_limit=0.1, horizon=1))
+    np.testing.assert_allclose(tight.u_max, [U_MAX_FLOOR, U_MAX_FLOOR, 0.01, U_MAX_FLOOR])
 
 
 # ---------------------------------------------------------------- closed loop
@@ -329,7 +342,7 @@ def closed_loop(settings: MPCSettings, duration: float, f_body: np.ndarray,
         assert sol.ok and sol.u is not None, sol.status
         u = sol.u[0]
         w = wheel_matrix(state[2], p.a) @ state[3:6] / p.r
-        tau = np.clip(u + coulomb(w, p), -TAU_MAX, TAU_MAX)
+        tau = np.clip(u + p.friction.feedforward(w), -TAU_MAX, TAU_MAX)
         step = solve_ivp(lambda _t, s, tau=tau: state_derivative(s, tau, f_body, p), (t, t + T),
                          state, method="LSODA", rtol=1e-8, atol=1e-10)
         state = step.y[:, -1]

@@ -13,17 +13,19 @@ from functools import cache
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 from scipy.integrate import solve_ivp
 
 from controller.observers import (
+    OBSERVERS,
     DisturbanceObserver,
     EKFObserver,
     ExtendedStateObserver,
     ObserverDiverged,
     ObserverSettings,
     SlidingModeObserver,
+    build_observer,
     encoder_pose_noise,
-    make_observer,
     pose_residual,
     wrap_angle,
 )
@@ -151,7 +153,7 @@ def test_smo_naive_single_step_does_not_converge():
     bound = 1.5 * SMO_LAG * rate + K3
     rmse = rmse_after(times, f_naive, f)
     assert np.all(rmse > 10 * bound), rmse  # in fact about 1000 times larger
-    # the limit cycle of DESIGN.md section 4: |s| ~ 0.2 m, alternating in sign every step
+    # the limit cycle of docs/design.md §4: |s| ~ 0.2 m, alternating in sign every step
     tail = s[times >= 5.0]
     assert np.all(np.abs(tail).max(axis=0) > 0.1) and np.abs(tail).max() < 0.5
     sign_changes = np.mean(np.sign(tail[1:]) != np.sign(tail[:-1]), axis=0)
@@ -316,23 +318,43 @@ def test_interface_validation():
             obs.update(pose, w, dt)
 
 
-def test_make_observer_and_settings():
-    assert make_observer("none", PARAMS) is None
-    settings = ObserverSettings(smo_k1=4.0, substeps=20, eso_bandwidth=3.0, ekf_q_f=1e-3,
-                                ekf_pose_std=(1e-3, 1e-3, 2e-3))
-    smo = make_observer("smo", PARAMS, settings)
-    eso = make_observer("ESO", PARAMS, settings)
-    ekf = make_observer("ekf", PARAMS, settings)
+def test_build_observer_from_settings():
+    section = ObserverSettings(smo={"k1": 4.0, "substeps": 20}, eso={"bandwidth": 3.0},
+                               ekf={"q_f": 1e-3, "r_floor": 1.5e-3})
+    smo = build_observer("smo", PARAMS, section, (0.0, 0.0, 0.0))
+    eso = build_observer("eso", PARAMS, section, (0.0, 0.0, 0.0))
+    ekf = build_observer("ekf", PARAMS, section, (1e-3, 1e-3, 2e-3))
     assert isinstance(smo, SlidingModeObserver) and smo.substeps == 20
     np.testing.assert_array_equal(smo.k1, 4.0)
     assert isinstance(eso, ExtendedStateObserver) and eso.bandwidth == 3.0
     assert isinstance(ekf, EKFObserver) and ekf.q_f == 1e-3
-    np.testing.assert_array_equal(ekf.pose_std, [1e-3, 1e-3, 2e-3])
-    default = make_observer("smo", PARAMS)
+    # the EKF's measurement noise is the declared pose noise, never below r_floor
+    np.testing.assert_array_equal(ekf.pose_std, [1.5e-3, 1.5e-3, 2e-3])
+    default = build_observer("smo", PARAMS, ObserverSettings(), (0.0, 0.0, 0.0))
     np.testing.assert_array_equal(default.k3, K3)
     assert default.substeps == 10
-    with pytest.raises(ValueError, match="unknown observer"):
-        make_observer("kalman", PARAMS)
+    # the section has one table per registered observer, nothing else
+    assert set(ObserverSettings.model_fields) == set(OBSERVERS) == {"smo", "eso", "ekf"}
+    with pytest.raises(ValidationError, match="smo.k1"):
+        ObserverSettings(smo={"k1": [1.0, 2.0]})
+    with pytest.raises(ValidationError, match="substeps"):
+        ExtendedStateObserver(PARAMS, substeps=0)
+
+
+def test_ekf_uses_filterpy_predict_and_update():
+    """The EKF runs through filterpy's predict/update: the prior is filterpy's bookkeeping
+    (x_prior, P_prior) of the nonlinear propagation, and the posterior P is symmetric."""
+    ekf = EKFObserver(PARAMS, pose_std=(1e-3, 1e-3, 1e-3))
+    ekf.reset(np.array([0.0, 0.0, 0.3]))
+    w = np.array([2.0, 1.0, 3.0, 0.5])
+    x0 = np.array(ekf.ekf.x, dtype=float)
+    x_expected, F = ekf.transition(x0, w, T)
+    P_expected = F @ ekf.ekf.P @ F.T + ekf.process_noise(T)
+    ekf.update(np.array([0.01, 0.0, 0.31]), w, T)
+    np.testing.assert_allclose(ekf.ekf.x_prior, x_expected, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(ekf.ekf.P_prior, P_expected, rtol=1e-14)
+    np.testing.assert_array_equal(ekf.ekf.P, ekf.ekf.P.T)
+    assert not np.allclose(ekf.ekf.x, ekf.ekf.x_prior)  # the update moved the state
 
 
 def test_encoder_pose_noise():

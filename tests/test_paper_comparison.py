@@ -33,7 +33,7 @@ def test_compare_writes_summary_table_and_figures(paper_comparison_dir, paper_co
     assert set(paper_comparison) == {"mpc", "etmpc", "hetmpc", "eso-etmpc", "smo-hetmpc",
                                      "ekf-hetmpc"}
     table = pd.read_csv(paper_comparison_dir / "table1.csv", index_col="controller")
-    # Recomputed from each run's log.csv (DESIGN.md 5): TT = number of solves, IAE = sum of
+    # Recomputed from each run's log.csv (docs/design.md §5.3): TT = number of solves, IAE = sum of
     # |true pose - reference| T, with T from the scenario.
     step = load_scenario(scenario_path("lemniscate")).simulation.step
     solves = {n: int(log.triggered.sum()) for n, log in paper_comparison_logs.items()}

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import pickle
@@ -10,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from scenarios import (
     SCENARIO_DIR,
@@ -72,7 +72,7 @@ def test_lemniscate_eq34_eq35():
     np.testing.assert_allclose(vel[:, 1], 0.2 * np.cos(0.2 * T), atol=1e-8)
     assert sc.controller.horizon == 5
     assert sc.controller.Q == (300.0, 300.0, 300.0, 50.0, 50.0, 50.0)
-    assert sc.observer.smo_k1 == (5.0,) * 3 and sc.observer.smo_k3 == (0.001,) * 3
+    assert sc.observer.smo.k1 == (5.0,) * 3 and sc.observer.smo.k3 == (0.001,) * 3
 
 
 def test_lemniscate_nodist_and_circle():
@@ -131,13 +131,13 @@ def test_all_defaults(tmp_path):
     assert c.slack_weight == 1e4
     assert (c.discretization, c.solver) == ("zoh", "CLARABEL")
     tr = sc.trigger
-    assert (tr.epsilon, tr.sigma, tr.etmpc_epsilon, tr.norm, tr.states) == (
-        0.05, 0.005, 0.01, 2, "pose"
+    assert (tr.hetmpc.epsilon, tr.hetmpc.sigma, tr.etmpc.epsilon, tr.norm, tr.states) == (
+        0.05, 0.005, 0.01, 2.0, "pose"
     )  # fmt: skip
-    assert tr.norm_ord == 2.0
     o = sc.observer
-    assert (o.smo_k1, o.smo_k2, o.smo_k3) == ((5.0,) * 3, (5.0,) * 3, (0.001,) * 3)
-    assert (o.substeps, o.eso_bandwidth, o.ekf_q_f, o.ekf_r_floor) == (10, 5.0, 1e-4, 1e-4)
+    assert (o.smo.k1, o.smo.k2, o.smo.k3) == ((5.0,) * 3, (5.0,) * 3, (0.001,) * 3)
+    assert (o.smo.substeps, o.eso.substeps, o.eso.bandwidth) == (10, 10, 5.0)
+    assert (o.ekf.q_f, o.ekf.r_floor, o.ekf.q_pose) == (1e-4, 1e-4, None)
     assert sc.sensors.pose_noise == (0.0, 0.0, 0.0)
     assert sc.sensors.encoder_counts == 0
     # The constant reference phi = 0 (a TOML number) broadcasts.
@@ -147,16 +147,16 @@ def test_all_defaults(tmp_path):
 def test_scalar_expansion_and_norm_inf(tmp_path):
     text = MINIMAL + (
         "[controller]\nR = 0.5\nsolver = 'osqp'\n"
-        "[observer]\nsmo_k1 = 2\nsmo_k2 = [1, 2, 3]\n"
+        "[observer.smo]\nk1 = 2\nk2 = [1, 2, 3]\n"
         '[trigger]\nnorm = "inf"\n'
     )
     sc = load_scenario(write(tmp_path, text))
     assert sc.controller.R == (0.5,) * 4
     assert sc.controller.solver == "OSQP"
-    assert sc.observer.smo_k1 == (2.0,) * 3 and sc.observer.smo_k2 == (1.0, 2.0, 3.0)
-    assert sc.trigger.norm == "inf" and sc.trigger.norm_ord == math.inf
+    assert sc.observer.smo.k1 == (2.0,) * 3 and sc.observer.smo.k2 == (1.0, 2.0, 3.0)
+    assert sc.trigger.norm == math.inf
     sc = load_scenario(write(tmp_path, MINIMAL + "[trigger]\nnorm = inf\n"))
-    assert sc.trigger.norm == "inf"
+    assert sc.trigger.norm == math.inf and sc.to_dict()["trigger"]["norm"] == "inf"
 
 
 # ------------------------------------------------------------------ overrides
@@ -173,6 +173,8 @@ def test_overrides():
             "sensors.pose_noise=[0.01, 0.01, 0.005]",
             "disturbance.scale=0.5",
             "trigger.norm=inf",
+            "trigger.hetmpc.sigma=0.01",
+            "observer.ekf.q_pose=[1e-8, 1e-8, 1e-8]",
         ],
     )
     assert sc.simulation.duration == 20.0 and sc.simulation.steps == 200
@@ -181,7 +183,8 @@ def test_overrides():
     assert sc.controller.horizon == 8
     assert sc.sensors.pose_noise == (0.01, 0.01, 0.005)
     np.testing.assert_allclose(sc.disturbance.evaluate(T), 0.5 * eq35(T), atol=1e-14)
-    assert sc.trigger.norm == "inf"
+    assert sc.trigger.norm == math.inf and sc.trigger.hetmpc.sigma == 0.01
+    assert sc.observer.ekf.q_pose == (1e-8,) * 3
     # The rest is untouched.
     assert sc.plant.x0 == 2.5 and sc.controller.Q[0] == 300.0
 
@@ -212,12 +215,8 @@ def test_with_overrides_monte_carlo():
         base.with_overrides(**{"plant.m": -1.0})
     with pytest.raises(ScenarioError, match=r"override plant\.mass: unknown key"):
         base.with_overrides(**{"plant.mass": 1.0})
-    with dataclasses_frozen():
+    with pytest.raises(ValidationError, match="frozen"):
         base.plant.x0 = 3.0  # type: ignore[misc]
-
-
-def dataclasses_frozen():
-    return pytest.raises(dataclasses.FrozenInstanceError)
 
 
 # ------------------------------------------------------------------ round trip
@@ -253,40 +252,47 @@ BAD_FILES = [
     # (extra TOML, key that must be named, fragment of the explanation)
     ("[simulation]\nduratoin = 10\n", "simulation.duratoin", "unknown key"),
     ("[simulaton]\nduration = 10\n", "simulaton", "unknown section"),
-    ('[simulation]\nduration = "long"\n', "simulation.duration", "expected a number > 0"),
+    ('[simulation]\nduration = "long"\n', "simulation.duration", "expected a number,"),
     ("[simulation]\nduration = true\n", "simulation.duration", "boolean"),
     ("[simulation]\nstep = -0.1\n", "simulation.step", "expected a number > 0"),
     ("[simulation]\nstep = 0.3\n", "simulation.step", "divides simulation.duration"),
     ("[simulation]\nstep = 200.0\n", "simulation.step", "divides simulation.duration"),
     ("[simulation]\nseed = -1\n", "simulation.seed", "integer >= 0"),
-    ("[simulation]\nseed = 1.5\n", "simulation.seed", "integer >= 0"),
-    ("[simulation]\nduration = nan\n", "simulation.duration", "expected a number > 0"),
+    ("[simulation]\nseed = 1.5\n", "simulation.seed", "expected an integer"),
+    ("[simulation]\nduration = nan\n", "simulation.duration", "expected a finite number"),
     ("[plant]\nm = 0\n", "plant.m", "> 0"),
     ("[plant]\nJw = -0.1\n", "plant.Jw", ">= 0"),
     ("[plant]\nfc3 = -1\n", "plant.fc3", ">= 0"),
     ("[plant]\nmodel_variant = 2\n", "plant.model_variant", "one of 0, 1"),
     ("[plant]\ntau1 = 1\n", "plant.tau1", "unknown key"),
+    ("[plant]\nmodel_variant = true\n", "plant.model_variant", "one of 0, 1"),
     ("[plant]\nx0 = inf\n", "plant.x0", "finite"),
     ("[controller]\nhorizon = 0\n", "controller.horizon", "integer >= 1"),
-    ("[controller]\nQ = [1, 2, 3]\n", "controller.Q", "list of 6 numbers >= 0"),
-    ("[controller]\nQ = 300\n", "controller.Q", "list of 6"),
+    ("[controller]\nQ = [1, 2, 3]\n", "controller.Q", "list of 6 entries"),
+    ("[controller]\nQ = [1, 2, 3, 4, 5, -6]\n", "controller.Q[5]", "number >= 0"),
+    ("[controller]\nQ = 300\n", "controller.Q", "expected a list"),
     ("[controller]\nR = [0.1, 0.1, 0.1, 0]\n", "controller.R", "> 0"),
     ("[controller]\ndiscretization = 'rk4'\n", "controller.discretization", "'euler', 'zoh'"),
     ("[controller]\nsolver = 'NOPE'\n", "controller.solver", "a solver CVXPY has installed"),
     ("[trigger]\nnorm = 3\n", "trigger.norm", '1, 2 or "inf"'),
     ("[trigger]\nnorm = true\n", "trigger.norm", "boolean"),
     ("[trigger]\nstates = 'all'\n", "trigger.states", "'pose', 'full'"),
-    ("[trigger]\nsigma = 0\n", "trigger.sigma", "> 0"),
-    ("[observer]\nsmo_k3 = [1, 1]\n", "observer.smo_k3", "list of 3"),
-    ("[observer]\nsubsteps = 0\n", "observer.substeps", ">= 1"),
+    ("[trigger.hetmpc]\nsigma = -0.1\n", "trigger.hetmpc.sigma", ">= 0"),
+    ("[trigger]\nsigma = 0.1\n", "trigger.sigma", "unknown key (allowed in [trigger]: norm"),
+    ("[trigger.mpc]\nepsilon = 0.1\n", "trigger.mpc", "unknown key"),
+    ("[observer.smo]\nk3 = [1, 1]\n", "observer.smo.k3", "list of 3"),
+    ("[observer.smo]\nsubsteps = 0\n", "observer.smo.substeps", ">= 1"),
+    ("[observer]\nsmo_k1 = 5\n", "observer.smo_k1", "allowed in [observer]: smo, eso, ekf"),
+    ("[observer.ekf]\nq_pose = [1, 1, -1]\n", "observer.ekf.q_pose[2]", ">= 0"),
     ("[sensors]\npose_noise = [0, 0, -1]\n", "sensors.pose_noise", ">= 0"),
     ("[sensors]\nencoder_counts = -5\n", "sensors.encoder_counts", ">= 0"),
     ("[disturbance]\nfx = \"__import__('os').system('x')\"\n", "disturbance.fx", "not allowed"),
     ('[disturbance]\nfx = "foo*t"\n', "disturbance.fx", "name 'foo' is not allowed"),
     ("[disturbance]\nfy = [1]\n", "disturbance.fy", "expected an expression"),
     ('[disturbance]\nfw = "log(t - 1)"\n', "disturbance.fw", "not finite at t = 0"),
-    ("[disturbance]\nscale = 'big'\n", "disturbance.scale", "finite number"),
+    ("[disturbance]\nscale = 'big'\n", "disturbance.scale", "expected a number"),
     ("[sensors]\n[sensors.extra]\na = 1\n", "sensors.extra", "unknown key"),
+    ("[controller]\nQ = " + "[" * 3000 + "]" * 3000 + "\n", "bad_case.toml", "nested"),
 ]
 
 
@@ -347,14 +353,16 @@ def test_invalid_toml_and_unreadable(tmp_path):
         ("simulation.durration=20", "simulation.durration", "unknown key"),
         ("simulaton.duration=20", "simulaton.duration", "unknown section"),
         ("duration=20", "duration", "section.key"),
-        ("simulation.duration.x=20", "simulation.duration.x", "section.key"),
+        ("simulation.duration.x=20", "simulation.duration.x", "is a value, not a table"),
+        ("plant.x0.y=1", "plant.x0.y", "plant.x0 is a value, not a table"),
         ("simulation.duration", "simulation.duration", "section.key=value"),
-        ("simulation.duration=abc", "simulation.duration", "expected a number > 0"),
+        ("simulation.duration=abc", "simulation.duration", "expected a number"),
         ("simulation.step=-1", "simulation.step", "expected a number > 0"),
         ("reference.x=__import__('os')", "reference.x", "name '__import__'"),
         ("reference.x=t.__class__", "reference.x", "attribute access"),
         ("reference.x=foo", "reference.x", "name 'foo'"),
-        ("controller.horizon=5.0", "controller.horizon", "integer >= 1"),
+        ("controller.horizon=5.0", "controller.horizon", "expected an integer"),
+        ("trigger.hetmpc.epsilon=-1", "trigger.hetmpc.epsilon", "number >= 0"),
     ],
 )
 def test_bad_override(override, key, fragment):

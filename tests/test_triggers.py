@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from controller.triggers import (
+    TRIGGERS,
     ETMPCTrigger,
     HybridTrigger,
     PeriodicTrigger,
     TriggerPolicy,
-    make_trigger,
-    parse_norm,
+    TriggerSettings,
+    build_trigger,
 )
 
 
@@ -145,7 +147,7 @@ def test_norm_choice_matters_hybrid():
         policy.decide(0, vec(), None)
         return policy.decide(1, vec(0.08, 0.08, 0.08), None)
 
-    assert second_step_fires(2) and second_step_fires("1")
+    assert second_step_fires(2) and second_step_fires(1)
     assert not second_step_fires("inf")
 
 
@@ -172,30 +174,39 @@ def test_measure_and_shapes():
         HybridTrigger(5, 0.1, 0.01, components="full").measure(np.zeros(3))
 
 
-def test_make_trigger_and_validation():
-    periodic = make_trigger("periodic", 5, 0.1, 0.01, 0.2, 2, "pose")
-    etmpc = make_trigger("ETMPC", 5, 0.1, 0.01, 0.2, "inf", "full")
-    hybrid = make_trigger("hetmpc", 7, 0.1, 0.01, 0.2, 1, "pose")
-    assert isinstance(periodic, PeriodicTrigger) and periodic.name == "periodic"
+def test_build_trigger_from_settings_and_validation():
+    section = TriggerSettings(norm="inf", states="full", etmpc={"epsilon": 0.2},
+                              hetmpc={"epsilon": 0.1, "sigma": 0.01})
+    periodic = build_trigger("mpc", 5, section)
+    etmpc = build_trigger("etmpc", 5, section)
+    hybrid = build_trigger("hetmpc", 7, section)
+    assert isinstance(periodic, PeriodicTrigger) and periodic.name == "mpc"
     assert isinstance(etmpc, ETMPCTrigger) and etmpc.epsilon == 0.2
     assert etmpc.norm == np.inf and etmpc.components == "full"
     assert isinstance(hybrid, HybridTrigger) and hybrid.horizon == 7
-    assert (hybrid.epsilon, hybrid.sigma, hybrid.norm) == (0.1, 0.01, 1.0)
-    with pytest.raises(ValueError, match="unknown trigger"):
-        make_trigger("sometimes", 5, 0.1, 0.01, 0.2, 2, "pose")
-    with pytest.raises(ValueError):
-        HybridTrigger(0, 0.1, 0.01)
-    with pytest.raises(ValueError):
+    assert (hybrid.epsilon, hybrid.sigma, hybrid.norm) == (0.1, 0.01, np.inf)
+    # the section has a table per policy with thresholds, and nothing else
+    assert set(TriggerSettings.model_fields) == {"norm", "states", "etmpc", "hetmpc"}
+    assert set(TRIGGERS) == {"mpc", "etmpc", "hetmpc"}
+    # thresholds are validated by the policy's own settings model, also when built directly
+    with pytest.raises(ValidationError, match="greater than or equal to 0"):
         HybridTrigger(5, -0.1, 0.01)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValidationError, match="finite"):
         ETMPCTrigger(5, float("nan"))
-    with pytest.raises(ValueError):
-        PeriodicTrigger(5, components="position")
+    assert ETMPCTrigger(5, 0.0).epsilon == 0.0  # a zero threshold is allowed
+    with pytest.raises(ValidationError):
+        TriggerSettings(states="position")
+    with pytest.raises(ValidationError, match="hetmpc.sigma"):
+        TriggerSettings(hetmpc={"sigma": -0.001})
 
 
-def test_parse_norm():
-    assert parse_norm(1) == 1.0 and parse_norm("2") == 2.0
-    assert parse_norm("inf") == np.inf and parse_norm(np.inf) == np.inf
+def test_norm_setting():
+    for text, ord_ in ((1, 1.0), (2, 2.0), ("inf", np.inf), (float("inf"), np.inf)):
+        section = TriggerSettings(norm=text)
+        assert section.norm == ord_
+        # written back as the scenario file would say it, and read again to the same value
+        assert TriggerSettings(**section.model_dump(mode="json")).norm == ord_
+    assert TriggerSettings(norm="inf").model_dump(mode="json")["norm"] == "inf"
     for bad in (3, 0, "two", True, None):
-        with pytest.raises(ValueError):
-            parse_norm(bad)
+        with pytest.raises(ValidationError, match='1, 2 or "inf"'):
+            TriggerSettings(norm=bad)

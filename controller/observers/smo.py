@@ -15,7 +15,7 @@ evaluated at the end of each interval with the measured heading.  In a steady st
 constant world-frame disturbance ``d = D f`` the sliding variable settles at the boundary-layer
 offset ``s* = ln(1 + (d - K3 sgn d) / K1) / K2`` (not zero) while the estimate is exact.
 
-Discretisation pitfall (DESIGN.md section 4): linearised about ``s = 0`` the error decays at the
+Discretisation pitfall (docs/design.md §4): linearised about ``s = 0`` the error decays at the
 rate ``K1 K2`` (25 /s at the paper's gains).  Explicit Euler with step ``h`` multiplies the error
 by ``1 - K1 K2 h`` per step: at ``h = T = 0.1 s`` that is ``-1.5``, a growing oscillation that ends
 in a limit cycle of about +-0.2 m (bounded only by the asymmetry of ``exp``: the negative side

@@ -2,7 +2,7 @@
  * Generic FMI 2.0 layer (Co-Simulation and Model Exchange from one source), in the manner
  * of the Modelica Reference-FMUs: everything model specific is behind model.h.
  *
- * DESIGN.md section 3 fixes the contract:
+ * docs/design.md §3 fixes the contract:
  *  - Co-Simulation doStep integrates with classic RK4 using n = ceil(H / h_max) equal
  *    sub-steps, inputs held constant over the communication step;
  *  - Model Exchange exposes the N_STATES continuous states and their derivatives;

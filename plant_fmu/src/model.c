@@ -1,5 +1,5 @@
 /*
- * MWMR plant physics and variable table (DESIGN.md section 2; paper eq. 3, 10, 11, 23-24).
+ * MWMR plant physics and variable table (docs/design.md §2; paper eq. 3, 10, 11, 23-24).
  *
  * States x = [x, y, phi, vx, vy, vphi, theta1..theta4]:
  *   pose p = [x, y, phi] (world frame), wheel-driven world velocity v = [vx, vy, vphi],

@@ -1,6 +1,6 @@
 /*
  * MWMR plant model: the interface between the physics (model.c) and the generic
- * FMI 2.0 layer (fmi2_layer.c).  See DESIGN.md sections 2 (physics) and 3 (FMU contract).
+ * FMI 2.0 layer (fmi2_layer.c).  See docs/design.md §2 (physics) and 3 (FMU contract).
  *
  * Every Real variable lives in ModelData.real[] at the index equal to its value
  * reference; every Integer variable in ModelData.integer[].  The continuous states
@@ -78,7 +78,7 @@ void model_initial_states(ModelData *d);
 /* Check the parameters; 0 if valid, else writes a message naming the problem. */
 int model_check_parameters(const ModelData *d, char *msg, size_t len);
 
-/* dx = f(x, inputs, parameters) for the 10 states (DESIGN.md section 2). */
+/* dx = f(x, inputs, parameters) for the 10 states (docs/design.md §2). */
 void model_derivatives(const ModelData *d, const double *x, double *dx);
 
 /* Update the calculated variables (wheel speeds, derivatives) from the current states. */
