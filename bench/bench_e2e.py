@@ -10,9 +10,8 @@ from __future__ import annotations
 import argparse
 import statistics
 
+from controller.names import PAPER_CONTROLLERS
 from mwmr.master import run_scenario
-
-from controller.names import CONTROLLERS
 from plant_fmu.build import fmu_path
 from scenarios.loader import load_scenario, scenario_path
 
@@ -25,7 +24,7 @@ def main() -> None:
     fmu = fmu_path()
     print(f"{'controller':<12}{'wall s (median)':>16}{'solves':>8}{'solve ms median':>17}"
           f"{'p95':>7}{'ctrl cpu s':>11}")
-    for name in CONTROLLERS:
+    for name in PAPER_CONTROLLERS:
         runs = [run_scenario(scenario, name, progress=False, fmu=fmu).metrics
                 for _ in range(args.repeat)]
         wall = statistics.median(m["wall_s"] for m in runs)

@@ -21,11 +21,11 @@ import tracemalloc
 from pathlib import Path
 
 import pandas as pd
-from mwmr.master import run_scenario
 
 from identification.data import load_log
 from identification.identify import format_table, identify_data
 from identification.regression import PARAM_NAMES, default_values
+from mwmr.master import run_scenario
 from plant_fmu.reference import RobotParams
 from scenarios import SCENARIO_DIR, load_scenario
 

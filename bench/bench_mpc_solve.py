@@ -15,15 +15,15 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import replace
 
 import numpy as np
 import scipy.linalg
 from scipy.integrate import solve_ivp
 
 from controller.model import discretize, linearize
-from controller.mpc import MPC, MPCSettings
-from plant_fmu.reference import RobotParams, coulomb, state_derivative, wheel_matrix
+from controller.mpc import MPC
+from controller.settings import MPCSettings
+from plant_fmu.reference import RobotParams, state_derivative, wheel_matrix
 from scenarios.loader import load_scenario, scenario_path
 
 TAU_MAX = 2.0
@@ -33,11 +33,12 @@ TAU_MAX = 2.0
 lemniscate = load_scenario(scenario_path("lemniscate")).reference.state
 
 
-def closed_loop(params: RobotParams, settings: MPCSettings, solves: int) -> dict[str, object]:
+def closed_loop(params: RobotParams, settings: MPCSettings, solves: int,
+                T: float = 0.1) -> dict[str, object]:
     """Run ``solves`` steps; return solve times, MPC.solve times, errors and failures."""
-    T, n = settings.step, settings.horizon
+    n = settings.horizon
     t0 = time.perf_counter()
-    mpc = MPC(params, settings)
+    mpc = MPC(params, settings, T)
     build_ms = (time.perf_counter() - t0) * 1e3
     state = np.zeros(10)
     state[0] = 2.5
@@ -55,7 +56,7 @@ def closed_loop(params: RobotParams, settings: MPCSettings, solves: int) -> dict
             failures += 1
             u = u_prev
         w = wheel_matrix(state[2], params.a) @ state[3:6] / params.r
-        tau = np.clip(u + coulomb(w, params), -TAU_MAX, TAU_MAX)
+        tau = np.clip(u + params.friction.feedforward(w), -TAU_MAX, TAU_MAX)
         step = solve_ivp(lambda _t, s, tau=tau: state_derivative(s, tau, np.zeros(3), params),
                          (t, t + T), state, method="LSODA", rtol=1e-8, atol=1e-10)
         state = step.y[:, -1]
@@ -101,18 +102,18 @@ def sensitivity(params: RobotParams, solves: int) -> None:
     """Tracking IAE (sum |e| T) per axis for the tuning choices the paper leaves open."""
     base = MPCSettings()
     cases = [("default (R=0.1, du_max=1, Np=5)", base)]
-    cases += [(f"R={r}", replace(base, R=(r,) * 4)) for r in (0.001, 0.01, 1.0, 10.0)]
-    cases += [(f"du_max={d}", replace(base, du_max=d)) for d in (0.25, 0.5, 2.0)]
-    cases += [(f"Np={n}", replace(base, horizon=n)) for n in (3, 10, 20)]
-    cases += [("euler", replace(base, discretization="euler"))]
+    cases += [(f"R={r}", MPCSettings(R=r)) for r in (0.001, 0.01, 1.0, 10.0)]
+    cases += [(f"du_max={d}", MPCSettings(du_max=d)) for d in (0.25, 0.5, 2.0)]
+    cases += [(f"Np={n}", MPCSettings(horizon=n)) for n in (3, 10, 20)]
+    cases += [("euler", MPCSettings(discretization="euler"))]
     print(f"\nsensitivity over {solves} steps (nominal plant, lemniscate from (2.5, 0, 0)):")
     print(f"{'setting':34s} {'IAE x':>8s} {'IAE y':>8s} {'IAE phi':>8s} "
           f"{'max|e| t>10s':>13s} {'median ms':>10s} {'fail':>5s}")
     for name, s in cases:
         r = closed_loop(params, s, solves)
         e = np.abs(r["errors"])  # type: ignore[arg-type]
-        iae = e.sum(axis=0) * s.step
-        late = e[int(10.0 / s.step):].max() if len(e) > 100 else float("nan")
+        iae = e.sum(axis=0) * 0.1
+        late = e[int(10.0 / 0.1):].max() if len(e) > 100 else float("nan")
         print(f"{name:34s} {iae[0]:8.4f} {iae[1]:8.4f} {iae[2]:8.4f} {late:13.2e} "
               f"{np.median(r['solve_ms']):10.3f} {r['failures']:5d}")
 

@@ -12,10 +12,10 @@ from mwmr.parallel import Job, run_many
 from scenarios.loader import load_scenario, scenario_path
 
 SWEEPS = {
-    "etmpc_epsilon": ("trigger.etmpc_epsilon", [0.02, 0.01, 0.005, 0.002],
+    "etmpc_epsilon": ("trigger.etmpc.epsilon", [0.02, 0.01, 0.005, 0.002],
                       ["mpc", "etmpc", "eso-etmpc"]),
-    "epsilon": ("trigger.epsilon", [0.1, 0.05, 0.02, 0.01], ["hetmpc", "smo-hetmpc"]),
-    "sigma": ("trigger.sigma", [0.01, 0.005, 0.002, 0.001], ["hetmpc", "smo-hetmpc"]),
+    "epsilon": ("trigger.hetmpc.epsilon", [0.1, 0.05, 0.02, 0.01], ["hetmpc", "smo-hetmpc"]),
+    "sigma": ("trigger.hetmpc.sigma", [0.01, 0.005, 0.002, 0.001], ["hetmpc", "smo-hetmpc"]),
     "norm": ("trigger.norm", [1, 2, "inf"], ["etmpc", "hetmpc", "smo-hetmpc"]),
 }
 

@@ -9,12 +9,10 @@ Usage: python bench/tune_smo.py
 from __future__ import annotations
 
 import numpy as np
-from mwmr.master import run_scenario
 
-from controller.compose import observer_settings
-from controller.observers import make_observer
+from controller.observers import build_observer
 from mwmr.estimators import COMPONENTS, case_scenario, estimate_stats, replay
-from plant_fmu.reference import RobotParams
+from mwmr.master import run_scenario
 from scenarios.loader import load_scenario, scenario_path
 
 
@@ -24,13 +22,13 @@ def main() -> None:
     log = run_scenario(scenario, "hetmpc", progress=False).log
     times = log["time"].to_numpy()
     truth = log[list(COMPONENTS)].to_numpy()
-    params = RobotParams()
+    params = scenario.plant.robot()
     print(f"{'K1 K2 [1/s]':>12}" + "".join(f"{c + ' RMSE':>12}" for c in COMPONENTS))
     for rate in (0.5, 1.0, 2.0, 5.0, 10.0, 25.0):
-        sc = scenario.with_overrides(**{"observer.smo_k1": 5.0, "observer.smo_k2": rate / 5.0,
-                                        "observer.smo_k3": 1e-9})
-        est, _ = replay(make_observer("smo", params, observer_settings(sc)), log,
-                        sc.simulation.step)
+        sc = scenario.with_overrides(**{"observer.smo.k1": 5.0, "observer.smo.k2": rate / 5.0,
+                                        "observer.smo.k3": 1e-9})
+        observer = build_observer("smo", params, sc.observer, sc.sensors.pose_noise)
+        est, _ = replay(observer, log, sc.simulation.step)
         stats = estimate_stats(times, est, truth)
         print(f"{rate:>12g}" + "".join(f"{stats[c]['rmse']:>12.4f}" for c in COMPONENTS))
     print("mean |f|:", np.abs(truth).mean(axis=0).round(3))

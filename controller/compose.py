@@ -55,9 +55,25 @@ def world_velocity(phi: float, w: np.ndarray, p: RobotParams) -> np.ndarray:
 class TrackingController:
     """MPC + trigger + optional observer, stepped once per communication step.
 
-    reference: function of t returning the reference state [x, y, phi, vx, vy, vphi]
-    ((6,) for a float t, (N, 6) for an array); params: the controller's model of the robot
-    (true or identified).
+    Parameters
+    ----------
+    name : str
+        The controller's name (``smo-hetmpc``), for logs and messages.
+    params : RobotParams
+        The controller's model of the robot (true or identified); its friction law gives the
+        feed-forward.
+    mpc : MPC
+        The QP of eq. (17)-(18).
+    trigger : TriggerPolicy
+        When to re-solve (eq. 19-22).
+    observer : DisturbanceObserver or None
+        The disturbance estimate (eq. 27-31), or none.
+    reference : callable
+        ``t -> [x, y, phi, vx, vy, vphi]``: (6,) for a float t, (N, 6) for an array.
+    step : float
+        Communication step T [s].
+    torque_limit : float
+        ``|tau_i|`` bound [N m]; the torques are clipped to it.
     """
 
     def __init__(
@@ -113,7 +129,21 @@ class TrackingController:
             self._f_hat = np.zeros(3)
 
     def step(self, k: int, measurement: Measurement) -> StepResult:
-        """One step of Algorithm 1 at sample k (time k T)."""
+        """One step of Algorithm 1 at sample k (time k T), docs/design.md §4.5.
+
+        Parameters
+        ----------
+        k : int
+            Sample index, increasing by one per call (k = 0 after :meth:`reset`).
+        measurement : Measurement
+            What the sensors report at time k T.
+
+        Returns
+        -------
+        StepResult
+            The torques to apply, whether the MPC was solved (and failed), its solve time
+            and the disturbance estimate used.
+        """
         self._update_observer(k, measurement)
         t = k * self.step_size
         phi = float(measurement.pose[2])

@@ -9,10 +9,23 @@ AXES = ("x", "y", "phi")
 
 
 def compute_metrics(log: pd.DataFrame, step: float) -> dict:
-    """Metrics of one run from its log.
+    """Metrics of one run from its log (docs/design.md §5.3).
 
     ``IAE = sum |e| T`` and ``ISE = sum e^2 T`` per axis, with e the plant's true pose minus
     the reference; ``triggers`` (TT) is the number of steps at which the MPC was solved.
+
+    Parameters
+    ----------
+    log : pandas.DataFrame
+        The run's ``log.csv`` (columns ``*_true``, ``*_ref``, ``triggered``, ``solve_ms``).
+    step : float
+        Communication step T [s].
+
+    Returns
+    -------
+    dict
+        ``steps``, ``triggers``, ``iae`` and ``ise`` (``{x, y, phi}``) and ``mpc_solve_ms``
+        (``median``, ``p95``, ``max``; None without solves).
     """
     iae, ise = {}, {}
     for axis in AXES:

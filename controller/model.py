@@ -21,8 +21,6 @@ is either the paper's forward Euler (eq. 16) or an exact zero-order hold of the 
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import control
 import numpy as np
 
@@ -85,8 +83,18 @@ def linearize(x: np.ndarray, p: RobotParams) -> tuple[np.ndarray, np.ndarray]:
     |v| < 0.4 m/s, vphi changing by < 0.01 rad/s over a 0.5 s horizon). ``phi`` is frozen in
     ``B`` (the paper's LTV model); ``x[0:2]`` and ``x[3:5]`` do not enter A or B.
 
-    x: (6,) state ``[x, y, phi, vx, vy, vphi]``; p: robot parameters (``model_variant``
-    selects Newton-Euler or eq. 10 through ``c``).
+    Parameters
+    ----------
+    x : numpy.ndarray
+        (6,) state ``[x, y, phi, vx, vy, vphi]`` at the trigger instant.
+    p : RobotParams
+        The controller's model (``model_variant`` selects Newton-Euler or eq. 10 through
+        ``c``).
+
+    Returns
+    -------
+    A, B : numpy.ndarray
+        (6, 6) and (6, 4).
     """
     x = np.asarray(x, dtype=float)
     if x.shape != (N_X,):
@@ -105,14 +113,22 @@ def discretize(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Discrete-time matrices ``(G, H)`` of eq. (15), ``x_{k+1} = G x_k + H u_k``.
 
-    method:
-      * ``"euler"``: the paper's eq. (16), ``G = E + T A``, ``H = T B`` (E: identity);
-      * ``"zoh"``: exact zero-order hold of the frozen model, ``G = exp(A T)``,
+    Parameters
+    ----------
+    A, B : numpy.ndarray
+        (n, n) and (n, m) continuous-time matrices.
+    T : float
+        Sampling time [s], > 0.
+    method : {"zoh", "euler"}
+        ``"euler"``: the paper's eq. (16), ``G = E + T A``, ``H = T B`` (E: identity);
+        ``"zoh"``: exact zero-order hold of the frozen model, ``G = exp(A T)``,
         ``H = int_0^T exp(A s) ds B``, through python-control's ``c2d`` (the project's
-        linear-systems library; ``bench/bench_mpc_solve.py`` measures its cost beside the
-        QP solve).
+        linear-systems library; ``bench/bench_mpc_solve.py`` measures its cost).
 
-    A: (n, n), B: (n, m), T: sampling time [s] (> 0).
+    Returns
+    -------
+    G, H : numpy.ndarray
+        (n, n) and (n, m).
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
@@ -135,7 +151,21 @@ def disturbance_offset(phi: float, f_hat: np.ndarray | None, T: float) -> np.nda
     frozen at the trigger instant like in ``B``. For ``"euler"`` this is eq. (16) applied to
     ``p_dot = v + R f_hat``; for ``"zoh"`` it is also exact for the frozen model, because the
     pose columns of ``A`` are zero: ``int_0^T exp(A s) ds`` acts as ``T E`` on the pose rows
-    of a pose-only input. ``f_hat=None`` means no disturbance.
+    of a pose-only input.
+
+    Parameters
+    ----------
+    phi : float
+        Heading at the trigger instant [rad].
+    f_hat : numpy.ndarray or None
+        (3,) body-frame disturbance estimate; None means no disturbance.
+    T : float
+        Sampling time [s].
+
+    Returns
+    -------
+    numpy.ndarray
+        (6,) ``d``.
     """
     d = np.zeros(N_X)
     if f_hat is not None:
@@ -146,17 +176,34 @@ def disturbance_offset(phi: float, f_hat: np.ndarray | None, T: float) -> np.nda
 def model_derivative(
     x: np.ndarray, u: np.ndarray, p: RobotParams, f_hat: np.ndarray | None = None
 ) -> np.ndarray:
-    """Nonlinear prediction model ``x_dot = f(x, u)`` (6,) in the input ``u = tau - Fc``.
+    """Nonlinear prediction model ``x_dot = f(x, u)`` in the input ``u = tau - Fc`` (eq. 12).
 
-    The plant of :mod:`plant_fmu.reference` with the Coulomb friction removed (it is
-    compensated by the feed-forward), plus the pose disturbance ``R(phi) f_hat``. Useful to
-    check the linearization; the MPC itself only uses :func:`linearize`.
+    The plant of :mod:`plant_fmu.reference` driven with a perfect friction feed-forward,
+    ``tau = u + Fc(w)``, plus the pose disturbance ``R(phi) f_hat``. Useful to check the
+    linearization; the MPC itself only uses :func:`linearize`.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        (6,) state ``[x, y, phi, vx, vy, vphi]``.
+    u : numpy.ndarray
+        (4,) input [N m].
+    p : RobotParams
+        The model's parameters.
+    f_hat : numpy.ndarray, optional
+        (3,) body-frame disturbance.
+
+    Returns
+    -------
+    numpy.ndarray
+        (6,) ``x_dot``.
     """
     x = np.asarray(x, dtype=float)
-    frictionless = replace(p, fc=(0.0, 0.0, 0.0, 0.0))
+    w = wheel_matrix(x[2], p.a) @ x[3:6] / p.r
     out = np.empty(N_X)
     out[0:3] = x[3:6]
     if f_hat is not None:
         out[0:3] += rotation(x[2]) @ np.asarray(f_hat, dtype=float)
-    out[3:6] = velocity_derivative(x[2], x[3:6], np.asarray(u, dtype=float), frictionless)
+    tau = np.asarray(u, dtype=float) + p.friction.feedforward(w)
+    out[3:6] = velocity_derivative(x[2], x[3:6], tau, p)
     return out

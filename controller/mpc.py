@@ -73,9 +73,27 @@ class MPC:
     """LTV tracking MPC of eq. (15)-(18) for the Mecanum robot (one QP per trigger).
 
     The CVXPY problem (attribute ``problem``) is built and canonicalized once; :meth:`solve`
-    only sets parameter values. Parameters: ``G`` (6x6), ``H`` (6x4) of eq. (15), ``x0`` (6),
-    the reference ``ref`` (6 x Np, column j-1 is r(t_k + j)), ``u_prev`` (4x1) and the
-    disturbance offset ``d`` (6 x Np, one column per step).
+    only sets parameter values. Its CVXPY parameters: ``G`` (6x6), ``H`` (6x4) of eq. (15),
+    ``x0`` (6), the reference ``ref`` (6 x Np, column j-1 is r(t_k + j)), ``u_prev`` (4x1)
+    and the disturbance offset ``d`` (6 x Np, one column per step).
+
+    Parameters
+    ----------
+    params : RobotParams
+        The controller's model of the robot (prediction model and input bounds).
+    settings : MPCSettings, optional
+        Horizon, weights, bounds, discretization and solver (the scenario's
+        ``[controller]``); the defaults when omitted.
+    step : float
+        Sampling time T [s] of the discretization.
+
+    Attributes
+    ----------
+    u_max : numpy.ndarray
+        (4,) input bound ``torque_limit - fc_i`` per wheel [N m], floored at
+        :data:`U_MAX_FLOOR`.
+    problem : cvxpy.Problem
+        The compiled QP.
     """
 
     def __init__(self, params: RobotParams, settings: MPCSettings | None = None,
@@ -186,11 +204,30 @@ class MPC:
     ) -> MPCSolution:
         """Solve the QP (17)-(18) at the trigger instant t_k.
 
-        x0: (6,) measured state ``x(t_k)``; reference: (Np, 6) ``r(t_k + j)``, j = 1..Np
-        (pose and velocity; phi is not wrapped, neither here nor in the plant); u_prev: (4,)
-        the input ``u`` applied in the previous step (for ``Delta u_0``); f_hat: (3,)
-        body-frame disturbance estimate held over the horizon, or None for zero.
+        Parameters
+        ----------
+        x0 : numpy.ndarray
+            (6,) measured state ``x(t_k)``.
+        reference : numpy.ndarray
+            (Np, 6) ``r(t_k + j)``, j = 1..Np (pose and velocity; phi is not wrapped,
+            neither here nor in the plant).
+        u_prev : numpy.ndarray
+            (4,) the input ``u`` applied in the previous step (for ``Delta u_0``).
+        f_hat : numpy.ndarray, optional
+            (3,) body-frame disturbance estimate held over the horizon; None for zero.
 
+        Returns
+        -------
+        MPCSolution
+            ``ok=False`` with the reason in ``status`` when no usable optimum was found.
+
+        Raises
+        ------
+        ValueError
+            An input of the wrong shape (a programming error).
+
+        Notes
+        -----
         The reference velocity is the desired pose rate ``d r_pose / dt``. With
         ``shift_velocity_reference`` (default) the QP tracks the wheel-driven velocity that
         produces it, ``v_ref - R(phi0) f_hat``; pass False if the caller shifts it itself.

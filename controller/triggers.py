@@ -128,8 +128,24 @@ class TriggerPolicy(ABC):
     def decide(self, k: int, error: np.ndarray, prediction_error: np.ndarray | None) -> bool:
         """True when the MPC must be solved at step ``k``; the policy then records ``t_k = k``.
 
-        Must be called exactly once per step with increasing ``k``; a ``k`` not larger than the
-        previous one raises ``ValueError`` (a policy cannot decide or fire twice in one step).
+        Parameters
+        ----------
+        k : int
+            The step; called exactly once per step, ``k`` increasing.
+        error : numpy.ndarray
+            (6,) tracking error ``x(k) - r(k)`` of eq. (19).
+        prediction_error : numpy.ndarray or None
+            (6,) ``x(k) - x*(k | t_k)``; None without a valid prediction.
+
+        Returns
+        -------
+        bool
+            Whether to solve now (the reason is in :attr:`last_reason`).
+
+        Raises
+        ------
+        ValueError
+            ``k`` not larger than the previous one (a policy cannot fire twice in a step).
         """
         k = int(k)
         if self._last_k is not None and k <= self._last_k:
@@ -284,5 +300,19 @@ TriggerSettings = create_model(
 
 
 def build_trigger(name: str, horizon: int, section: TriggerSettings) -> TriggerPolicy:
-    """The policy called ``name`` (a key of :data:`TRIGGERS`) from the ``[trigger]`` section."""
+    """The policy called ``name`` from the ``[trigger]`` section.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`TRIGGERS` (``mpc``, ``etmpc``, ``hetmpc``).
+    horizon : int
+        Np, the most steps between solves (eq. 22).
+    section : TriggerSettings
+        The scenario's ``[trigger]`` section.
+
+    Returns
+    -------
+    TriggerPolicy
+    """
     return TRIGGERS[name].from_settings(horizon, section)

@@ -50,7 +50,19 @@ class RunResult:
 
 
 class Sensors:
-    """Pose noise and encoder quantization from the scenario's [sensors] section."""
+    """Pose noise and encoder quantization from the scenario's [sensors] section.
+
+    Parameters
+    ----------
+    pose_noise : sequence of float
+        Standard deviations of the pose noise ``[m, m, rad]``.
+    encoder_counts : int
+        Counts per wheel revolution; 0 for ideal encoders.
+    step : float
+        Communication step T [s] (wheel speed = encoder increment / T).
+    seed : int
+        Seed of the noise.
+    """
 
     def __init__(self, pose_noise, encoder_counts: int, step: float, seed: int) -> None:
         self.pose_noise = np.asarray(pose_noise, dtype=float)
@@ -81,11 +93,32 @@ def run_scenario(
     progress: bool = True,
     fmu: Path | None = None,
 ) -> RunResult:
-    """Co-simulate ``scenario`` with the named controller.
+    """Co-simulate ``scenario`` with the named controller (docs/design.md §5.1).
 
-    params: the controller's model of the robot; default the plant's true parameters.
-    out_dir: where ``log.csv`` and ``metrics.json`` go (None: a temporary folder, removed).
-    Raises RunError after an FMU error, with the log flushed up to the failing step.
+    Parameters
+    ----------
+    scenario : scenarios.Scenario
+        The validated scenario.
+    controller : str
+        Controller name (``smo-hetmpc``, ``open-loop``, ...; see :mod:`controller.names`).
+    out_dir : Path, optional
+        Where ``log.csv`` and ``metrics.json`` go; None: a temporary folder, removed.
+    params : RobotParams, optional
+        The controller's model of the robot; default the plant's true parameters.
+    progress : bool
+        Show a progress bar on long runs.
+    fmu : Path, optional
+        The plant FMU; default the cached build.
+
+    Returns
+    -------
+    RunResult
+        The log as a DataFrame and the metrics.
+
+    Raises
+    ------
+    RunError
+        After an FMU error, with the log flushed up to the failing step.
     """
     sim = scenario.simulation
     steps = int(round(sim.duration / sim.step))

@@ -277,6 +277,17 @@ def show_value(value: Any) -> str:
     return f"{text} ({_kind(value)})"
 
 
+RENAMED = {
+    "trigger.epsilon": "trigger.hetmpc.epsilon", "trigger.sigma": "trigger.hetmpc.sigma",
+    "trigger.etmpc_epsilon": "trigger.etmpc.epsilon",
+    "observer.smo_k1": "observer.smo.k1", "observer.smo_k2": "observer.smo.k2",
+    "observer.smo_k3": "observer.smo.k3", "observer.substeps": "observer.smo.substeps",
+    "observer.eso_bandwidth": "observer.eso.bandwidth", "observer.ekf_q_f": "observer.ekf.q_f",
+    "observer.ekf_r_floor": "observer.ekf.r_floor",
+}
+"""Keys of version 0.1 and where they are now (named in the error for an old file)."""
+
+
 def expected_text(error: Mapping[str, Any]) -> str:
     """What the value should have been, from one pydantic error."""
     kind, ctx = error["type"], error.get("ctx", {})
@@ -330,7 +341,8 @@ def _format(error: Mapping[str, Any], label: str, origins: Mapping[str, str]) ->
                     f"({', '.join(SECTIONS)})")
         parent = _model_at(path[:-1])
         allowed = ", ".join(parent.model_fields) if parent is not None else "none"
-        return f"{where}: unknown key (allowed in [{'.'.join(path[:-1])}]: {allowed})"
+        moved = f"; version 0.2 moved it to {RENAMED[dotted]}" if dotted in RENAMED else ""
+        return f"{where}: unknown key (allowed in [{'.'.join(path[:-1])}]: {allowed}){moved}"
     if kind == "missing":
         return f"{where}: required key missing"
     return f"{where}: expected {expected_text(error)}, got {show_value(value)}"

@@ -283,6 +283,7 @@ BAD_FILES = [
     ("[observer.smo]\nk3 = [1, 1]\n", "observer.smo.k3", "list of 3"),
     ("[observer.smo]\nsubsteps = 0\n", "observer.smo.substeps", ">= 1"),
     ("[observer]\nsmo_k1 = 5\n", "observer.smo_k1", "allowed in [observer]: smo, eso, ekf"),
+    ("[observer]\nsubsteps = 5\n", "observer.substeps", "moved it to observer.smo.substeps"),
     ("[observer.ekf]\nq_pose = [1, 1, -1]\n", "observer.ekf.q_pose[2]", ">= 0"),
     ("[sensors]\npose_noise = [0, 0, -1]\n", "sensors.pose_noise", ">= 0"),
     ("[sensors]\nencoder_counts = -5\n", "sensors.encoder_counts", ">= 0"),

@@ -56,6 +56,21 @@ ObserverSettings = create_model(
 
 def build_observer(name: str, params: RobotParams, section: ObserverSettings,
                    pose_noise: Sequence[float]) -> DisturbanceObserver:
-    """The observer called ``name`` (a key of :data:`OBSERVERS`) from the ``[observer]``
-    section; ``pose_noise`` is the scenario's declared pose noise std ``[m, m, rad]``."""
+    """The observer called ``name`` from the ``[observer]`` section.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`OBSERVERS` (``smo``, ``eso``, ``ekf``).
+    params : RobotParams
+        The controller's model of the robot (its geometry enters eq. 26).
+    section : ObserverSettings
+        The scenario's ``[observer]`` section.
+    pose_noise : sequence of float
+        The pose noise std the scenario declares ``[m, m, rad]`` (the EKF's ``R``).
+
+    Returns
+    -------
+    DisturbanceObserver
+    """
     return OBSERVERS[name].from_settings(params, getattr(section, name), pose_noise)

@@ -126,10 +126,27 @@ class DisturbanceObserver(ABC):
         self._reset(z)
 
     def update(self, pose: np.ndarray, wheel_speed: np.ndarray, dt: float) -> np.ndarray:
-        """Advance to the new sample ``t`` and return ``f_hat(t)`` (3,), body frame.
+        """Advance to the new sample ``t`` and return the estimate there.
 
-        pose: measured ``[x, y, phi]`` at ``t``; wheel_speed: (4,) average wheel speeds over
-        ``[t - dt, t]`` [rad/s]; dt: the interval [s], > 0.
+        Parameters
+        ----------
+        pose : numpy.ndarray
+            Measured ``[x, y, phi]`` at ``t``.
+        wheel_speed : numpy.ndarray
+            (4,) average wheel speeds over ``[t - dt, t]`` [rad/s].
+        dt : float
+            The interval [s], > 0.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``f_hat(t)`` (3,), body frame [m/s, m/s, rad/s].
+
+        Raises
+        ------
+        ObserverDiverged
+            A state or the estimate became non-finite or too large (also on every later call
+            until :meth:`reset`).
         """
         if self._z is None:
             raise RuntimeError(f"{self.name} observer: call reset(pose) before update()")
