@@ -9,9 +9,10 @@ types below carry the rules (finite, bounds, vector lengths), so a rule is writt
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model, field_validator
 
 __all__ = [
     "Finite",
@@ -23,6 +24,7 @@ __all__ = [
     "Settings",
     "Vector",
     "broadcast",
+    "registry_section",
 ]
 
 
@@ -58,6 +60,31 @@ def broadcast(n: int):
 def Vector(element: Any, n: int) -> Any:  # noqa: N802 - reads like a type
     """A tuple of exactly ``n`` entries of ``element`` (a list is accepted)."""
     return Annotated[tuple[element, ...], Field(min_length=n, max_length=n)]
+
+
+def registry_section(name: str, registry: Mapping[str, Any], base: type[Settings] = Settings,
+                     module: str = __name__) -> type[Settings]:
+    """A section model with one sub-table per registered kind that has settings.
+
+    Parameters
+    ----------
+    name : str
+        Name of the model class.
+    registry : mapping
+        Kind name -> class with a ``Settings`` model (``TRIGGERS``, ``OBSERVERS``).
+    base : type
+        The section's own shared fields, if any.
+    module : str
+        The module the model is defined in (``__name__`` of the caller, for pickling).
+
+    Returns
+    -------
+    type
+        The model: ``base``'s fields plus ``NAME: cls.Settings`` (defaults for all).
+    """
+    tables = {key: (cls.Settings, Field(default_factory=cls.Settings))
+              for key, cls in registry.items() if cls.Settings.model_fields}
+    return create_model(name, __base__=base, __module__=module, **tables)
 
 
 class MPCSettings(Settings):

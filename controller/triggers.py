@@ -29,9 +29,9 @@ from abc import ABC, abstractmethod
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import Field, PlainSerializer, PlainValidator, create_model
+from pydantic import Field, PlainSerializer, PlainValidator
 
-from controller.settings import NonNegative, Settings
+from controller.settings import NonNegative, Settings, registry_section
 
 __all__ = [
     "TRIGGERS",
@@ -101,9 +101,8 @@ class TriggerPolicy(ABC):
     def from_settings(cls, horizon: int, section: TriggerSettings) -> TriggerPolicy:
         """The policy for the scenario's ``[trigger]`` section (its own subsection and the
         shared norm and components)."""
-        own = getattr(section, cls.name, None)
-        return cls(horizon, norm=section.norm, components=section.states,
-                   **(own.model_dump() if own is not None else {}))
+        own = getattr(section, cls.name, cls.Settings())
+        return cls(horizon, norm=section.norm, components=section.states, **own.model_dump())
 
     def reset(self) -> None:
         """Forget all history: the next call is a first call again."""
@@ -290,11 +289,8 @@ class _SharedTriggerSettings(Settings):
         "pose", description="what the norm sees: the pose or the full state")
 
 
-TriggerSettings = create_model(
-    "TriggerSettings", __base__=_SharedTriggerSettings,
-    **{name: (cls.Settings, Field(default_factory=cls.Settings))
-       for name, cls in TRIGGERS.items() if cls.Settings.model_fields},
-)
+TriggerSettings = registry_section("TriggerSettings", TRIGGERS, _SharedTriggerSettings,
+                                   module=__name__)
 """The ``[trigger]`` section: ``norm``, ``states`` and ``[trigger.NAME]`` per policy in
 :data:`TRIGGERS` that has thresholds."""
 

@@ -29,6 +29,7 @@ from controller.observers import (
     pose_residual,
     wrap_angle,
 )
+from controller.settings import registry_section
 from plant_fmu.reference import RobotParams, body_jacobian, rotation
 
 PARAMS = RobotParams()
@@ -365,3 +366,33 @@ def test_encoder_pose_noise():
     noise = (rng.uniform(-q / 2, q / 2, (20000, 4)) - rng.uniform(-q / 2, q / 2, (20000, 4)))
     inc = noise @ (rotation(0.4) @ J_R).T
     np.testing.assert_allclose(inc.var(axis=0), var, rtol=0.05)
+
+
+def test_a_new_observer_is_a_module_and_a_registry_line():
+    """The extension point: a subclass with its Settings, registered, gets its scenario table
+    and builds itself from it (the same function makes the real [observer] section)."""
+
+    class ConstantObserver(DisturbanceObserver):
+        name = "const"
+
+        class Settings(DisturbanceObserver.Settings):
+            value: float = 0.0
+
+        def __init__(self, params: RobotParams, value: float = 0.0) -> None:
+            super().__init__(params)
+            self.value = self.Settings(value=value).value
+
+        def _reset(self, z: np.ndarray) -> None:
+            pass
+
+        def _update(self, z_prev, z_new, w, dt) -> np.ndarray:
+            return np.full(3, self.value)
+
+    registry = {**OBSERVERS, "const": ConstantObserver}
+    section = registry_section("Section", registry)(const={"value": 0.25})
+    assert set(type(section).model_fields) == {"smo", "eso", "ekf", "const"}
+    obs = ConstantObserver.from_settings(PARAMS, section.const, (0.0, 0.0, 0.0))
+    obs.reset(np.zeros(3))
+    np.testing.assert_array_equal(obs.update(np.zeros(3), np.zeros(4), T), 0.25)
+    with pytest.raises(ValidationError, match="const.value"):
+        registry_section("Section", registry)(const={"value": "x"})

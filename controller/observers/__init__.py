@@ -17,9 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from pydantic import Field, create_model
-
-from controller.settings import Settings
+from controller.settings import registry_section
 from plant_fmu.reference import RobotParams
 
 from .base import DisturbanceObserver, ObserverDiverged, wrap_angle
@@ -46,12 +44,8 @@ OBSERVERS: dict[str, type[DisturbanceObserver]] = {
 }
 """The observers by name (the first part of a controller name, e.g. ``smo-hetmpc``)."""
 
-ObserverSettings = create_model(
-    "ObserverSettings", __base__=Settings,
-    __doc__="The ``[observer]`` section: one ``[observer.NAME]`` table per observer.",
-    **{name: (cls.Settings, Field(default_factory=cls.Settings))
-       for name, cls in OBSERVERS.items()},
-)
+ObserverSettings = registry_section("ObserverSettings", OBSERVERS, module=__name__)
+"""The ``[observer]`` section: one ``[observer.NAME]`` table per observer with settings."""
 
 
 def build_observer(name: str, params: RobotParams, section: ObserverSettings,
@@ -73,4 +67,5 @@ def build_observer(name: str, params: RobotParams, section: ObserverSettings,
     -------
     DisturbanceObserver
     """
-    return OBSERVERS[name].from_settings(params, getattr(section, name), pose_noise)
+    cls = OBSERVERS[name]
+    return cls.from_settings(params, getattr(section, name, cls.Settings()), pose_noise)
