@@ -1,4 +1,4 @@
-"""Reading and checking an identification log (DESIGN.md section 6).
+"""Reading and checking an identification log (docs/design.md §6).
 
 The input is a CSV with at least ``time tau1..tau4 theta1..theta4 x y phi``; the
 co-simulation master's ``log.csv`` is one (its other columns are ignored). Row k holds the
@@ -6,7 +6,7 @@ outputs measured at ``t_k`` and the torques applied on ``[t_k, t_k+1)`` (zero-or
 Logs written elsewhere can be used through a column mapping ``{their name: our name}``.
 
 Every problem is an :class:`IdentificationError` whose message names the file and what is
-wrong, so the command line can print it on one line and exit with status 2 (DESIGN.md 5a).
+wrong, so the command line can print it on one line and exit with status 2 (docs/design.md §5a).
 """
 
 from __future__ import annotations
@@ -39,9 +39,20 @@ class IdentificationError(ValueError):
 class IdentData:
     """A checked identification log on a uniform time grid.
 
-    time: (N,) [s]; tau: (N, 4) torques [N m] held on ``[t_k, t_k+1)``; theta: (N, 4)
-    cumulative encoder angles [rad]; pose: (N, 3) measured ``x, y`` [m] and ``phi`` [rad]
-    (unwrapped); dt: the sampling step [s]; source: where the data came from (for messages).
+    Attributes
+    ----------
+    time : ndarray, shape (N,)
+        Sample instants [s].
+    tau : ndarray, shape (N, 4)
+        Torques [N m] held on ``[t_k, t_k+1)``.
+    theta : ndarray, shape (N, 4)
+        Cumulative encoder angles [rad].
+    pose : ndarray, shape (N, 3)
+        Measured ``x, y`` [m] and ``phi`` [rad] (unwrapped).
+    dt : float
+        The sampling step [s].
+    source : str
+        Where the data came from (for messages).
     """
 
     time: np.ndarray
@@ -57,13 +68,39 @@ class IdentData:
         return len(self.time)
 
     def slice(self, start: int, stop: int | None = None, label: str | None = None) -> IdentData:
-        """The samples ``start:stop`` as a new IdentData (e.g. the fit part or a held-out tail)."""
+        """The samples ``start:stop`` as a new IdentData (e.g. the fit part or a held-out tail).
+
+        Parameters
+        ----------
+        start : int
+            First sample.
+        stop : int, optional
+            One past the last sample (default: to the end).
+        label : str, optional
+            The new ``source`` (default: this log's).
+
+        Returns
+        -------
+        IdentData
+            The slice, with the same ``dt``.
+        """
         sl = slice(start, stop)
         return IdentData(self.time[sl], self.tau[sl], self.theta[sl], self.pose[sl], self.dt,
                          label or self.source)
 
     def error(self, message: str) -> IdentificationError:
-        """An IdentificationError prefixed with this log's source."""
+        """An IdentificationError prefixed with this log's source.
+
+        Parameters
+        ----------
+        message : str
+            What is wrong.
+
+        Returns
+        -------
+        IdentificationError
+            The error (returned, not raised), its message ``"<source>: <message>"``.
+        """
         return IdentificationError(f"{self.source}: {message}")
 
 
@@ -71,10 +108,26 @@ def load_log(path: str | Path, columns: Mapping[str, str] | None = None, *,
              min_samples: int = MIN_SAMPLES) -> IdentData:
     """Read and check the CSV log at ``path``.
 
-    columns: optional mapping ``{name in the file: our name}`` (our names: REQUIRED_COLUMNS).
-    Raises IdentificationError (naming the file) when the file cannot be read, columns are
-    missing, a value is NaN/inf or not a number, there are fewer than ``min_samples`` rows,
-    or the time is not strictly increasing on a uniform grid.
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+    columns : mapping of str to str, optional
+        Mapping ``{name in the file: our name}`` (our names: REQUIRED_COLUMNS).
+    min_samples : int
+        Fewest rows accepted.
+
+    Returns
+    -------
+    IdentData
+        The checked log (heading unwrapped).
+
+    Raises
+    ------
+    IdentificationError
+        Naming the file, when the file cannot be read, columns are missing, a value is
+        NaN/inf or not a number, there are fewer than ``min_samples`` rows, or the time is
+        not strictly increasing on a uniform grid (the checks of :func:`from_frame`).
     """
     path = Path(path)
     try:
@@ -90,7 +143,32 @@ def load_log(path: str | Path, columns: Mapping[str, str] | None = None, *,
 def from_frame(frame: pd.DataFrame, source: str = "<DataFrame>",
                columns: Mapping[str, str] | None = None, *,
                min_samples: int = MIN_SAMPLES) -> IdentData:
-    """Check a log already in a DataFrame (same rules as :func:`load_log`)."""
+    """Check a log already in a DataFrame (same rules as :func:`load_log`).
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The log; columns other than REQUIRED_COLUMNS are ignored.
+    source : str
+        Where the data came from, for the messages.
+    columns : mapping of str to str, optional
+        Mapping ``{name in the frame: our name}`` (our names: REQUIRED_COLUMNS).
+    min_samples : int
+        Fewest rows accepted.
+
+    Returns
+    -------
+    IdentData
+        The checked log, the heading ``phi`` unwrapped; ``dt`` is the median time step.
+
+    Raises
+    ------
+    IdentificationError
+        When the mapping targets an unknown name, a column is missing or appears more than
+        once, a value is NaN/inf or not a number, there are fewer than ``min_samples`` rows,
+        the time is not strictly increasing, or a step deviates from the median step by
+        more than ``TIME_JITTER`` of it.
+    """
     if columns:
         unknown = sorted(set(columns.values()) - set(REQUIRED_COLUMNS))
         if unknown:

@@ -1,4 +1,4 @@
-"""Smoothed derivatives of the logged encoder angles and pose (DESIGN.md section 6).
+"""Smoothed derivatives of the logged encoder angles and pose (docs/design.md §6).
 
 Savitzky-Golay filters (``scipy.signal.savgol_filter``) fit a cubic to a sliding window and
 differentiate the fit, so derivatives are estimated without the noise gain of finite
@@ -31,7 +31,22 @@ SG_POLYORDER = 3
 
 
 def sg_window(dt: float, span: float = SG_SPAN, polyorder: int = SG_POLYORDER) -> int:
-    """Odd window length (samples) of about ``span`` seconds, at least ``polyorder + 2``."""
+    """Odd window length (samples) of about ``span`` seconds, at least ``polyorder + 2``.
+
+    Parameters
+    ----------
+    dt : float
+        Sampling step [s].
+    span : float
+        Target window length [s].
+    polyorder : int
+        Polynomial order of the filter.
+
+    Returns
+    -------
+    int
+        ``round(span / dt)``, raised to ``polyorder + 2`` and then to the next odd number.
+    """
     n = int(round(span / dt))
     n = max(n, polyorder + 2)
     return n if n % 2 == 1 else n + 1
@@ -39,7 +54,27 @@ def sg_window(dt: float, span: float = SG_SPAN, polyorder: int = SG_POLYORDER) -
 
 def sg(y: np.ndarray, dt: float, window: int, deriv: int = 0,
        polyorder: int = SG_POLYORDER) -> np.ndarray:
-    """Savitzky-Golay smoothing (deriv=0) or derivative of order ``deriv`` along axis 0."""
+    """Savitzky-Golay smoothing (deriv=0) or derivative of order ``deriv`` along axis 0.
+
+    Parameters
+    ----------
+    y : ndarray, shape (N, ...)
+        Samples on a uniform grid.
+    dt : float
+        Sampling step [s].
+    window : int
+        Window length (samples, odd).
+    deriv : int
+        Order of the derivative (0: smoothing).
+    polyorder : int
+        Polynomial order of the filter.
+
+    Returns
+    -------
+    ndarray, shape of ``y``
+        The smoothed signal or its derivative (units of ``y`` per s^deriv); the first and
+        last half window come from the end polynomials (``mode="interp"``).
+    """
     return savgol_filter(np.asarray(y, dtype=float), window, polyorder, deriv=deriv, delta=dt,
                          axis=0, mode="interp")
 
@@ -56,6 +91,20 @@ def acceleration_kernel(window: int, dt: float, polyorder: int = SG_POLYORDER) -
     a piecewise linear, positive bump of unit area over the window. The SG "acceleration" is
     the true acceleration smoothed by g; filtering every other term of an equation of motion
     with the same g keeps the equation exact (used by identification.regression).
+
+    Parameters
+    ----------
+    window : int
+        SG window length ``2M + 1`` (samples).
+    dt : float
+        Sampling step [s].
+    polyorder : int
+        Polynomial order of the filter.
+
+    Returns
+    -------
+    ndarray, shape (window,)
+        ``g(j dt)`` for ``j = -M..M`` [1/s].
     """
     c = savgol_coeffs(window, polyorder, deriv=2, delta=dt, use="dot")
     half = window // 2
@@ -78,6 +127,20 @@ def noise_std(y: np.ndarray, window: int, polyorder: int = SG_POLYORDER) -> np.n
     at the window centre (``h0`` the centre weight of H), so ``sigma^2`` is the mean squared
     residual over the interior samples divided by ``1 - h0``. On noise-free data the result
     is the (small) error of the local cubic, which is what weighting needs there too.
+
+    Parameters
+    ----------
+    y : ndarray, shape (N, k)
+        Samples on a uniform grid, one signal per column.
+    window : int
+        SG window length (samples); the half window at each end is left out.
+    polyorder : int
+        Polynomial order of the smoother.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        Noise standard deviation per column (units of ``y``).
     """
     y = np.asarray(y, dtype=float)
     y2 = y.reshape(len(y), -1)
@@ -91,10 +154,17 @@ def noise_std(y: np.ndarray, window: int, polyorder: int = SG_POLYORDER) -> np.n
 class WheelKinematics:
     """Wheel speeds and accelerations from the encoders, and the body-frame velocity.
 
-    w, wdot: (N, 4) wheel speeds [rad/s] and accelerations [rad/s^2]; u, udot: (N, 3)
-    body-frame wheel-driven velocity ``[ux, uy, vphi]`` = ``J_r w`` (eq. 2) and its time
-    derivative ``J_r wdot``; window: SG window (samples); edge: samples at each end whose
-    estimates come from the end polynomial (``window // 2``).
+    Attributes
+    ----------
+    w, wdot : ndarray, shape (N, 4)
+        Wheel speeds [rad/s] and accelerations [rad/s^2].
+    u, udot : ndarray, shape (N, 3)
+        Body-frame wheel-driven velocity ``[ux, uy, vphi]`` = ``J_r w`` (eq. 2) and its time
+        derivative ``J_r wdot``.
+    window : int
+        SG window (samples).
+    edge : int
+        Samples at each end whose estimates come from the end polynomial (``window // 2``).
     """
 
     w: np.ndarray
@@ -107,7 +177,29 @@ class WheelKinematics:
 
 def wheel_kinematics(theta: np.ndarray, dt: float, geometry: RobotParams,
                      window: int | None = None) -> WheelKinematics:
-    """SG first and second derivatives of the encoder angles ``theta`` (N, 4)."""
+    """SG first and second derivatives of the encoder angles ``theta`` (N, 4).
+
+    Parameters
+    ----------
+    theta : ndarray, shape (N, 4)
+        Cumulative encoder angles [rad].
+    dt : float
+        Sampling step [s].
+    geometry : RobotParams
+        Supplies ``r`` and ``a`` for ``J_r``.
+    window : int, optional
+        SG window (samples); default :func:`sg_window` of ``dt``.
+
+    Returns
+    -------
+    WheelKinematics
+        Wheel speeds and accelerations and the body-frame velocity and its derivative.
+
+    Raises
+    ------
+    ValueError
+        If there are no more samples than the window.
+    """
     window = window or sg_window(dt)
     if len(theta) <= window:
         raise ValueError(f"{len(theta)} samples are fewer than the derivative window {window}")
@@ -124,6 +216,22 @@ def pose_rates(pose: np.ndarray, dt: float, window: int | None = None
 
     ``phidot`` equals ``vphi`` from the encoders plus the yaw disturbance ``fw``; comparing
     the two tells whether a log was taken with a disturbance acting.
+
+    Parameters
+    ----------
+    pose : ndarray, shape (N, 3)
+        Measured ``x, y`` [m] and unwrapped ``phi`` [rad].
+    dt : float
+        Sampling step [s].
+    window : int, optional
+        SG window (samples); default :func:`sg_window` of ``dt``.
+
+    Returns
+    -------
+    smoothed : ndarray, shape (N, 3)
+        SG-smoothed pose [m, m, rad].
+    rates : ndarray, shape (N, 3)
+        ``[xdot, ydot, phidot]`` [m/s, m/s, rad/s].
     """
     window = window or sg_window(dt)
     return sg(pose, dt, window, 0), sg(pose, dt, window, 1)
@@ -139,8 +247,14 @@ DRIFT_POLYORDER = 4
 class YawDrift:
     """Yaw-rate disturbance ``fw`` estimated from pose and encoders (eq. 23-24).
 
-    fw: (N,) estimate [rad/s]; noise: its standard deviation from the pose noise [rad/s];
-    significant: whether it stands out of that noise (RMS above 5 sd and 1e-4 rad/s).
+    Attributes
+    ----------
+    fw : ndarray, shape (N,)
+        Estimate [rad/s].
+    noise : float
+        Its standard deviation from the pose noise [rad/s].
+    significant : bool
+        Whether it stands out of that noise (RMS above 5 sd and 1e-4 rad/s).
     """
 
     fw: np.ndarray
@@ -157,6 +271,25 @@ def yaw_drift(theta: np.ndarray, phi: np.ndarray, dt: float, geometry: RobotPara
     disturbance plus pose noise; its SG derivative over ``span`` is the estimate. A yaw
     disturbance matters for the wheels too: it turns the body under the wheel-driven world
     velocity ``v``, which changes ``w = F(phi) v / r``.
+
+    Parameters
+    ----------
+    theta : ndarray, shape (N, 4)
+        Cumulative encoder angles [rad].
+    phi : ndarray, shape (N,)
+        Measured, unwrapped heading [rad].
+    dt : float
+        Sampling step [s].
+    geometry : RobotParams
+        Supplies ``r`` and ``a``.
+    span : float
+        Window of the estimate [s] (at most the whole log), polynomial order
+        ``DRIFT_POLYORDER``.
+
+    Returns
+    -------
+    YawDrift
+        The estimate, its noise level and whether it is significant.
     """
     jr = body_jacobian(geometry.r, geometry.a)
     drift = np.asarray(phi, dtype=float) - np.asarray(theta, dtype=float) @ jr[2]
@@ -171,6 +304,19 @@ def yaw_drift(theta: np.ndarray, phi: np.ndarray, dt: float, geometry: RobotPara
 
 
 def world_velocity(u: np.ndarray, phi: np.ndarray) -> np.ndarray:
-    """World-frame velocity ``v = R(phi) u`` (N, 3) from body velocities u (N, 3)."""
+    """World-frame velocity ``v = R(phi) u`` (N, 3) from body velocities u (N, 3).
+
+    Parameters
+    ----------
+    u : ndarray, shape (N, 3)
+        Body-frame velocities ``[ux, uy, vphi]`` [m/s, m/s, rad/s].
+    phi : ndarray, shape (N,)
+        Heading [rad].
+
+    Returns
+    -------
+    ndarray, shape (N, 3)
+        ``[vx, vy, vphi]`` [m/s, m/s, rad/s].
+    """
     c, s = np.cos(phi), np.sin(phi)
     return np.column_stack([c * u[:, 0] - s * u[:, 1], s * u[:, 0] + c * u[:, 1], u[:, 2]])

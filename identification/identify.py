@@ -1,18 +1,18 @@
-"""``mwmr identify``: from a log to identified parameters and a parameter file (DESIGN.md 6).
+"""``mwmr identify``: from a log to identified parameters and a parameter file (docs/design.md §6).
 
 Pipeline (each step in its own module):
 
 1. :mod:`identification.data` reads and checks the log;
 2. the fit part (the first ``1 - holdout`` of the log, or all of it when a second log is
    given for validation) goes to :mod:`identification.regression`: Savitzky-Golay
-   derivatives of the encoder angles, the projected equations of DESIGN.md section 6,
+   derivatives of the encoder angles, the projected equations of docs/design.md §6,
    bounded weighted least squares, covariance and collinearity checks;
 3. :mod:`identification.output_error` refines the estimate by output error;
 4. :mod:`identification.validate` runs the model free on the held-out data (NRMSE %).
 
 Verdicts. A parameter is reported ``identifiable: false`` (with the reason) when its column
-is not excited or nearly dependent on others (then it is held at its DESIGN.md default for
-the fit and the parameters it is confounded with are flagged too), or when its final 95 %
+is not excited or nearly dependent on others (then it is held at its default, docs/design.md
+§2.1, for the fit and the parameters it is confounded with are flagged too), or when its final 95 %
 interval is wider than its value. Fixed parameters (``fix``) are reported with their value,
 an interval of zero width and ``fixed: true``. All-zero torques are an error (nothing can be
 identified from a log without excitation), as is a log where no parameter appears at all;
@@ -65,7 +65,28 @@ POSE_DRIFT = 3.0
 
 @dataclass
 class ParameterEstimate:
-    """One identified parameter: the final value, its 95 % interval and the verdict."""
+    """One identified parameter: the final value, its 95 % interval and the verdict.
+
+    Attributes
+    ----------
+    name : str
+        Parameter name (PARAM_NAMES).
+    value : float
+        Final value (SI unit, :attr:`unit`).
+    ci95 : tuple of (float or None, float or None)
+        95 % interval, clipped below at 0; ``(None, None)`` for one the linear stage did
+        not estimate, ``(value, value)`` for a fixed one.
+    identifiable : bool
+        The verdict.
+    reason : str or None
+        Why it is fixed or not identifiable.
+    fixed : bool
+        Held at a known value given by the user.
+    linear_value : float or None
+        Estimate of the linear stage (None when it did not estimate the parameter).
+    linear_ci95 : tuple of (float or None, float or None)
+        Its 95 % interval, clipped below at 0.
+    """
 
     name: str
     value: float
@@ -84,7 +105,31 @@ class ParameterEstimate:
 
 @dataclass
 class IdentResult:
-    """Everything :func:`identify` found (``mwmr.identify.write_results`` writes the files)."""
+    """Everything :func:`identify` found (``mwmr.identify.write_results`` writes the files).
+
+    Attributes
+    ----------
+    source : str
+        The identification log.
+    parameters : dict of str to ParameterEstimate
+        The results, in PARAM_NAMES order.
+    linear : LinearEstimate
+        The linear stage.
+    output_error : OEResult or None
+        The output-error stage (None when not run).
+    validation : ValidationResult or None
+        The free-run validation (None without validation data).
+    validation_note : str
+        Which data validated the model.
+    geometry : RobotParams
+        The given geometry and defaults.
+    fit_samples : int
+        Samples of the fit part.
+    timings : dict of str to float
+        Wall-clock time per stage [s].
+    notes : list of str
+        Warnings for the report (module docstring).
+    """
 
     source: str
     parameters: dict[str, ParameterEstimate]
@@ -98,7 +143,13 @@ class IdentResult:
     notes: list[str] = field(default_factory=list)
 
     def params(self) -> RobotParams:
-        """The identified robot (non-identifiable parameters at their held value)."""
+        """The identified robot (non-identifiable parameters at their held value).
+
+        Returns
+        -------
+        RobotParams
+            ``geometry`` with the final values.
+        """
         return self.geometry.with_values({n: p.value for n, p in self.parameters.items()})
 
 
@@ -108,13 +159,35 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
              geometry: RobotParams | None = None, refine: bool = True) -> IdentResult:
     """Identify ``m, Jz, Jw, D_theta, fc1..fc4`` from the CSV log at ``log_path``.
 
-    columns: ``{their name: our name}`` for logs written elsewhere (also applied to the
-    validation log); fix: parameters held at known values; validation_log: a second log to
-    validate on (then all of ``log_path`` is fitted), else the last ``holdout`` fraction of
-    the log is held out (0: no validation); geometry: ``r, L, l, w_eps`` (and the defaults
-    used for parameters that cannot be estimated), DESIGN.md section 2 by default;
-    refine: run the output-error stage (else report the linear estimate).
-    Raises IdentificationError for unusable logs or arguments.
+    Parameters
+    ----------
+    log_path : str or Path
+        The identification log.
+    columns : mapping of str to str, optional
+        ``{their name: our name}`` for logs written elsewhere (also applied to the
+        validation log).
+    fix : mapping of str to float, optional
+        Parameters held at known values.
+    validation_log : str or Path, optional
+        A second log to validate on (then all of ``log_path`` is fitted).
+    holdout : float
+        Without ``validation_log``, the last ``holdout`` fraction of the log is held out
+        (0: no validation).
+    geometry : RobotParams, optional
+        ``r, L, l, w_eps`` (and the defaults used for parameters that cannot be estimated),
+        docs/design.md §2 by default.
+    refine : bool
+        Run the output-error stage (else report the linear estimate).
+
+    Returns
+    -------
+    IdentResult
+        Parameters, verdicts, the stages' details and the validation.
+
+    Raises
+    ------
+    IdentificationError
+        For unusable logs or arguments.
     """
     data = load_log(log_path, columns)
     val = load_log(validation_log, columns) if validation_log is not None else None
@@ -146,7 +219,34 @@ def _check_fix(fix: Mapping[str, float] | None, source: str) -> dict[str, float]
 def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
                   validation: IdentData | None = None, holdout: float = 0.25,
                   geometry: RobotParams | None = None, refine: bool = True) -> IdentResult:
-    """:func:`identify` on an already loaded log (and optional validation log)."""
+    """:func:`identify` on an already loaded log (and optional validation log).
+
+    Parameters
+    ----------
+    data : IdentData
+        The identification log.
+    fix : mapping of str to float, optional
+        Parameters held at known values (names in PARAM_NAMES, finite and >= 0).
+    validation : IdentData, optional
+        A second log to validate on (then all of ``data`` is fitted).
+    holdout : float
+        Without ``validation``, the held-out fraction at the end of ``data``, in [0, 1).
+    geometry : RobotParams, optional
+        As for :func:`identify`.
+    refine : bool
+        Run the output-error stage.
+
+    Returns
+    -------
+    IdentResult
+        As :func:`identify`.
+
+    Raises
+    ------
+    IdentificationError
+        For a bad ``fix`` or ``holdout``, too few samples to fit or to validate, all-zero
+        torques, or a log where no parameter can be estimated.
+    """
     geometry = geometry or RobotParams()
     fixed = _check_fix(fix, data.source)
     timings: dict[str, float] = {}
@@ -268,7 +368,20 @@ def _num(x: float | None) -> float | None:
 
 
 def result_json(result: IdentResult, plot_name: str | None = None) -> dict:
-    """The JSON document of DESIGN.md section 5a for ``result``."""
+    """The JSON document of docs/design.md §5a for ``result``.
+
+    Parameters
+    ----------
+    result : IdentResult
+        What :func:`identify` returned.
+    plot_name : str, optional
+        File name of the validation plot, recorded under ``validation.plot``.
+
+    Returns
+    -------
+    dict
+        ``{"parameters": ..., "validation": ...}``; non-finite numbers as None.
+    """
     params = {}
     for name, p in result.parameters.items():
         entry = {"value": _num(p.value), "ci95": [_num(p.ci95[0]), _num(p.ci95[1])],
@@ -307,8 +420,19 @@ def result_json(result: IdentResult, plot_name: str | None = None) -> dict:
 
 
 def parameter_toml(result: IdentResult) -> str:
-    """The parameter file (top-level ``m Jz Jw D_theta fc1..fc4``) for ``mwmr run --params``."""
-    lines = [f"# Identified by mwmr identify from {result.source} (DESIGN.md section 6).",
+    """The parameter file (top-level ``m Jz Jw D_theta fc1..fc4``) for ``mwmr run --params``.
+
+    Parameters
+    ----------
+    result : IdentResult
+        What :func:`identify` returned.
+
+    Returns
+    -------
+    str
+        TOML text; parameters found not identifiable are commented out with the reason.
+    """
+    lines = [f"# Identified by mwmr identify from {result.source} (docs/design.md §6).",
              "# Load with: mwmr run SCENARIO --params THIS_FILE. Missing keys keep the",
              "# plant defaults; parameters found not identifiable are omitted (see below)."]
     for name, p in result.parameters.items():
@@ -324,7 +448,18 @@ def parameter_toml(result: IdentResult) -> str:
 
 
 def format_table(result: IdentResult) -> str:
-    """A text table: name, value, 95 % interval, unit, identifiable (reason)."""
+    """A text table: name, value, 95 % interval, unit, identifiable (reason).
+
+    Parameters
+    ----------
+    result : IdentResult
+        What :func:`identify` returned.
+
+    Returns
+    -------
+    str
+        The table, then the validation fit and the notes, one per line.
+    """
     rows = [f"{'parameter':<9} {'value':>12} {'95 % interval':>27}  {'unit':<10} identifiable"]
     for name, p in result.parameters.items():
         lo, hi = p.ci95

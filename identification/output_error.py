@@ -1,6 +1,6 @@
-"""Output-error refinement of the linear estimate (DESIGN.md section 6).
+"""Output-error refinement of the linear estimate (docs/design.md §6).
 
-The plant (DESIGN.md section 2, the equations of ``plant_fmu/reference.py``) is simulated
+The plant (docs/design.md §2, the equations of ``plant_fmu/reference.py``) is simulated
 with the logged zero-order-hold torques and ``theta = [m, Jz, Jw, D_theta, fc1..fc4]`` is
 fitted with ``scipy.optimize.least_squares`` (bounds ``theta >= 0``, started from the
 linear estimate) to the measured encoder angles and pose.
@@ -20,7 +20,7 @@ numpy over segments and over the parameter perturbations of a finite-difference 
 
 Segments. Over a long horizon the pose drifts and the fit becomes ill-conditioned and
 non-convex, so the fitted part of the log is cut into segments of about ``SEGMENT_S = 2 s``
-(shorter segments lose much information: 1 s segments triple the interval widths), each
+(shorter segments lose information: the intervals widen quickly below 2 s), each
 re-initialized. A segment starts, within the first eighth of its piece of the log, where the
 slowest wheel is fastest (a start on the stiff Coulomb region w ~ 0 has an initial velocity
 the outputs hardly see). Nuisance parameters per segment are eliminated by projection
@@ -45,9 +45,8 @@ freedom; 95 % intervals ``+-1.96 sd``. When the encoder angles lie on a grid (qu
 encoders, step detected from the data), the error is not white noise but a fixed function
 of the angle and the unknown encoder zero; the covariance is then that of the linearized
 estimate ``(J^T J)^-1 J^T e`` over simulated errors e: the fitted angles quantized with a
-random encoder zero per draw (QUANT_DRAWS draws), plus white noise for the pose. For the
-excitation log with 4096-count encoders this is 0.93-1.14 times the white-noise standard
-deviation (1.14 for m and fc4; checked against 1000 exact draws).
+random encoder zero per draw (QUANT_DRAWS draws), plus white noise for the pose
+(docs/design.md §6.6).
 """
 
 from __future__ import annotations
@@ -71,10 +70,10 @@ TYPICAL_SCALE = {"m": 1.0, "Jz": 0.1, "Jw": 1e-3, "D_theta": 1e-3}
 the friction torques [N m])."""
 H_MAX = 5e-4
 """Largest RK4 substep [s]. Near a wheel reversal the smooth sign tanh(w/w_eps) makes the
-friction stiff (about 2000 /s for the default robot) and the motion can stay on the sliding
-surface ``w_i ~ 0`` for a while; there RK4 at 1 ms (the FMU's default h_max) is off the
-exact solution by up to ~3e-4 rad of wheel angle (rms 4e-5), at 0.5 ms by 4e-5 (rms 4e-6),
-i.e. 1 % of the noise of a 4096-count encoder."""
+friction stiff and the motion can stay on the sliding surface ``w_i ~ 0`` for a while; there
+RK4 at the FMU's default 1 ms is off the exact solution by a visible fraction of an encoder
+count, at 0.5 ms by much less than the noise of a 4096-count encoder
+(``bench/bench_identify.py`` and the tests check the resulting accuracy)."""
 RK4_STABLE = 2.5
 """Largest ``h * lambda`` used (RK4 is stable on the real axis up to 2.78)."""
 CHANNELS = ("theta1", "theta2", "theta3", "theta4", "x", "y", "phi")
@@ -95,6 +94,24 @@ def substeps(dt: float, values: Mapping[str, float], geometry: RobotParams,
     lambda bounds the fastest friction mode near ``w = 0``, where the smooth sign has slope
     ``fc / w_eps``: ``(D + fc_max/w_eps) |F0 col|^2 / (r^2 Mq_ii)``, with ``margin`` on the
     friction for parameter changes during the fit.
+
+    Parameters
+    ----------
+    dt : float
+        Log step [s].
+    values : mapping of str to float
+        ``m, Jz, Jw, D_theta, fc1..fc4`` by name.
+    geometry : RobotParams
+        Supplies ``r``, ``a`` and ``w_eps``.
+    h_max : float
+        Largest substep [s].
+    margin : float
+        Factor on the friction slope.
+
+    Returns
+    -------
+    int
+        Number of substeps, even and at least 2.
     """
     r, a = geometry.r, geometry.a
     k = 4.0 * values["Jw"] / r**2
@@ -114,6 +131,18 @@ class BodySimulator:
     :class:`plant_fmu.reference.BodyDynamics`. The displacement
     ``q = int R(s_phi) [u_x, u_y]`` is integrated afterwards with Simpson's rule on the log
     steps (midpoints from the RK4 substeps), which saves the trigonometry in every RK4 stage.
+
+    Parameters
+    ----------
+    geometry : RobotParams
+        Supplies ``r``, ``a`` and ``w_eps`` (the fitted parameters come with each call).
+
+    Attributes
+    ----------
+    dynamics : BodyDynamics
+        The body-frame equations for this geometry.
+    a, r, w_eps : float
+        Lever arm [m], wheel radius [m] and smooth-sign speed scale [rad/s].
     """
 
     def __init__(self, geometry: RobotParams) -> None:
@@ -121,6 +150,7 @@ class BodySimulator:
         self.a = geometry.a
         self.r = geometry.r
         self.w_eps = geometry.w_eps
+        self.paper_model = geometry.model_variant == 1
 
     def _rates(self, y: np.ndarray, tau: np.ndarray, prm: dict,
                fw: np.ndarray | None = None) -> np.ndarray:
@@ -139,12 +169,29 @@ class BodySimulator:
         return out
 
     def params(self, values: np.ndarray, segments: int = 1) -> dict:
-        """Flattened batch parameters from ``values`` (B, 8) in PARAM_NAMES order."""
+        """Flattened batch parameters from ``values`` (B, 8) in PARAM_NAMES order.
+
+        Parameters
+        ----------
+        values : ndarray, shape (B, 8)
+            Parameter sets in PARAM_NAMES order.
+        segments : int
+            Segments S per parameter set: each set is repeated S times.
+
+        Returns
+        -------
+        dict
+            ``m`` (B * S,) the centripetal mass ``m_c`` of
+            :class:`plant_fmu.reference.BodyDynamics` [kg] (``m``, or 0 for eq. 10),
+            ``friction`` (:class:`plant_fmu.reference.Friction` over the batch),
+            ``imt`` = ``1 / (m + k)`` and ``ijt`` = ``1 / (Jz + k a^2)`` (B * S,).
+        """
         values = np.asarray(values, dtype=float)
         by_name = {n: np.repeat(values[:, i], segments) for i, n in enumerate(PARAM_NAMES)}
         m, jz, jw = by_name["m"], by_name["Jz"], by_name["Jw"]
         k = 4.0 * jw / self.r**2
-        return {"m": m, "friction": Friction.from_values(by_name, self.w_eps),
+        m_c = 0.0 * m if self.paper_model else m      # BodyDynamics: eq. (10) has no m_c
+        return {"m": m_c, "friction": Friction.from_values(by_name, self.w_eps),
                 "imt": 1.0 / np.maximum(m + k, 1e-12),
                 "ijt": 1.0 / np.maximum(jz + k * self.a**2, 1e-15)}
 
@@ -152,12 +199,28 @@ class BodySimulator:
                  n_sub: int, fw: np.ndarray | None = None) -> np.ndarray:
         """Trajectories at the log samples.
 
-        values: (B, 8) parameter sets; u0: (3, B, S) initial body velocities; tau: (L-1, 4, S)
-        torques held on each log step; n_sub: RK4 substeps per log step (even, see
-        :func:`substeps`); fw: optional yaw-rate disturbance (L-1, S) held on each step.
-        Returns (L, 9, B, S) states ``[u, s, q, psi]``: ``s = int u`` (so ``theta - theta0 =
-        F0 s / r``), the displacement ``q = int R(psi) [u_x, u_y]`` and the heading change
-        ``psi = s_phi + int fw``, all starting at 0.
+        Parameters
+        ----------
+        values : ndarray, shape (B, 8)
+            Parameter sets in PARAM_NAMES order.
+        u0 : ndarray, shape (3, B, S)
+            Initial body velocities [m/s, m/s, rad/s].
+        tau : ndarray, shape (L-1, 4, S)
+            Torques [N m] held on each log step.
+        dt : float
+            Log step [s].
+        n_sub : int
+            RK4 substeps per log step (even, see :func:`substeps`; an odd number is rounded
+            down, at least 2).
+        fw : ndarray, shape (L-1, S), optional
+            Yaw-rate disturbance [rad/s] held on each step.
+
+        Returns
+        -------
+        ndarray, shape (L, 9, B, S)
+            States ``[u, s, q, psi]``: ``s = int u`` (so ``theta - theta0 = F0 s / r``), the
+            displacement ``q = int R(psi) [u_x, u_y]`` and the heading change
+            ``psi = s_phi + int fw``, all starting at 0.
         """
         b, s = u0.shape[1], u0.shape[2]
         n = b * s
@@ -218,14 +281,39 @@ class BodySimulator:
 class OEResult:
     """Output-error estimate (arrays in PARAM_NAMES order).
 
-    values: estimates (fixed/held ones at their value); cov: (8, 8) covariance, zero for
-    parameters not fitted; ci95: (8, 2); fitted: which were fitted; sigma: per-channel
-    residual RMS (CHANNELS; rad or m); cost: final weighted cost; n_segments, segment_samples,
-    n_substeps: the layout; nfev: residual evaluations; success/message from least_squares;
-    encoder_step: detected encoder resolution [rad] (None: angles not quantized), which
-    selects the covariance under quantization (module docstring); start_theta_rms,
-    theta_rms: RMS of the encoder-angle residuals at the starting values and at the
-    solution [rad]; noise_estimate: white-noise level per channel from the SG residual.
+    Attributes
+    ----------
+    values : ndarray, shape (8,)
+        Estimates (fixed/held ones at their value).
+    cov : ndarray, shape (8, 8)
+        Covariance, zero for parameters not fitted.
+    ci95 : ndarray, shape (8, 2)
+        95 % intervals ``values +- 1.96 sd``.
+    fitted : ndarray of bool, shape (8,)
+        Which were fitted.
+    sigma : dict of str to float
+        Per-channel residual RMS (CHANNELS; rad or m), as used for the channel weights
+        (x and y pooled, at least SIGMA_FLOOR).
+    cost : float
+        Final weighted cost.
+    n_segments, segment_samples, n_substeps : int
+        The layout: segments, samples per segment, RK4 substeps per log step.
+    nfev : int
+        Residual evaluations.
+    success : bool
+        From least_squares.
+    message : str
+        From least_squares.
+    wall_s : float
+        Wall-clock time of the fit [s].
+    encoder_step : float or None
+        Detected encoder resolution [rad] (None: angles not quantized), which selects the
+        covariance under quantization (module docstring).
+    start_theta_rms, theta_rms : float
+        RMS of the encoder-angle residuals at the starting values and at the solution
+        [rad].
+    noise_estimate : dict of str to float or None
+        White-noise level per channel from the SG residual.
     """
 
     values: np.ndarray
@@ -248,7 +336,10 @@ class OEResult:
 
     @property
     def improved(self) -> bool:
-        """Whether the fit reduced the encoder-angle residual of the starting values."""
+        """Whether the fit reduced the encoder-angle residual of the starting values.
+
+        Also requires finite values and covariance.
+        """
         return bool(np.isfinite(self.theta_rms) and self.theta_rms <= self.start_theta_rms
                     and np.all(np.isfinite(self.values)) and np.all(np.isfinite(self.cov)))
 
@@ -257,8 +348,21 @@ def quantization_step(theta: np.ndarray, tol: float = 1e-3) -> float | None:
     """The encoder resolution [rad] if the angles (N, 4) lie on a uniform grid, else None.
 
     The step is the smallest non-zero angle change (a wheel passing through zero speed moves
-    single counts); the angles count as quantized when every ``(theta - theta_0) / q`` is
-    within ``tol`` of an integer.
+    single counts), taken as the median of the changes below 1.5 times the smallest; the
+    angles count as quantized when every ``(theta - theta_0) / q`` is within ``tol`` of an
+    integer.
+
+    Parameters
+    ----------
+    theta : ndarray, shape (N, 4)
+        Cumulative encoder angles [rad].
+    tol : float
+        Largest accepted distance from an integer number of steps.
+
+    Returns
+    -------
+    float or None
+        The step ``q`` [rad], or None when the angles do not change or are not quantized.
     """
     d = np.abs(np.diff(theta, axis=0))
     d = d[d > 1e-9]
@@ -282,6 +386,24 @@ def segment_starts(w: np.ndarray, dt: float, segment_s: float = SEGMENT_S,
     segment that starts with a wheel near ``w = 0``, where Coulomb friction is stiff, has an
     initial velocity that the outputs hardly see and a Gauss-Newton step on it that
     converges slowly.
+
+    Parameters
+    ----------
+    w : ndarray, shape (N, 4)
+        SG estimate of the wheel speeds [rad/s].
+    dt : float
+        Log step [s].
+    segment_s : float
+        Target piece length [s] (at least 20 samples).
+    slack : float
+        Fraction of a piece in which the segment may start.
+
+    Returns
+    -------
+    starts : ndarray of int, shape (S,)
+        Start sample of each segment.
+    seg_len : int
+        Samples per segment, the same for all.
     """
     n = len(w)
     piece = max(20, int(round(segment_s / dt)))
@@ -337,13 +459,36 @@ class _Problem:
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def values(self, z: np.ndarray) -> np.ndarray:
-        """All 8 parameters for the fitted ones ``z``."""
+        """All 8 parameters for the fitted ones ``z``.
+
+        Parameters
+        ----------
+        z : ndarray, shape (n_p,)
+            Values of the fitted parameters.
+
+        Returns
+        -------
+        ndarray, shape (8,)
+            The held values with ``z`` put in, PARAM_NAMES order.
+        """
         values = self.base.copy()
         values[self.fitted] = z
         return values
 
     def raw_residuals(self, states: np.ndarray) -> np.ndarray:
-        """Unweighted residuals (B, S, L, 7) from states (L, 9, B, S)."""
+        """Unweighted residuals (B, S, L, 7) from states (L, 9, B, S).
+
+        Parameters
+        ----------
+        states : ndarray, shape (L, 9, B, S)
+            Output of :meth:`BodySimulator.simulate`.
+
+        Returns
+        -------
+        ndarray, shape (B, S, L, 7)
+            Measured minus simulated channels (CHANNELS order), with the angle and position
+            offsets and the start heading of each segment eliminated (module docstring).
+        """
         th_sim = np.einsum("ij,ljbs->libs", self.f0_r, states[:, 3:6])      # (L, 4, B, S)
         e_th = self.theta[:, :, None, :] - th_sim
         e_th -= e_th.mean(axis=0)
@@ -361,13 +506,42 @@ class _Problem:
         return np.transpose(e, (2, 3, 0, 1))                               # (B, S, L, 7)
 
     def simulate(self, values: np.ndarray, u0: np.ndarray) -> np.ndarray:
-        """Raw residuals (S, L, 7) of one parameter set."""
+        """Raw residuals (S, L, 7) of one parameter set.
+
+        Parameters
+        ----------
+        values : ndarray, shape (8,)
+            Parameters in PARAM_NAMES order.
+        u0 : ndarray, shape (3, S)
+            Initial body velocities of the segments.
+
+        Returns
+        -------
+        ndarray, shape (S, L, 7)
+            As :meth:`raw_residuals`.
+        """
         states = self.sim.simulate(values[None], u0[:, None, :], self.tau, self.dt,
                                    self.n_sub, self.fw)
         return self.raw_residuals(states)[0]
 
     def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Projected weighted residuals and Jacobian at z (one batched simulation)."""
+        """Projected weighted residuals and Jacobian at z (one batched simulation).
+
+        Also stores the Gauss-Newton step of the segments' ``u0`` (``u0_next``) and the
+        cost it would remove (``last_gain``). The result is cached for the last ``z``.
+
+        Parameters
+        ----------
+        z : ndarray, shape (n_p,)
+            Values of the fitted parameters.
+
+        Returns
+        -------
+        residuals : ndarray, shape (S * L * 7,)
+            ``(I - P_u) r`` of the class docstring.
+        jacobian : ndarray, shape (S * L * 7, n_p)
+            ``(I - P_u) J_theta``.
+        """
         if self._cache is not None and np.array_equal(self._cache[0], z):
             return self._cache[1], self._cache[2]
         self.n_eval += 1
@@ -413,6 +587,22 @@ class _Problem:
         random phase c per wheel and draw (the unknown zero of each encoder), plus white
         noise for any residual variance beyond ``q^2 / 12``; pose channels: white noise of
         the residual RMS. Uses the projected Jacobian of the last :meth:`evaluate`.
+
+        Parameters
+        ----------
+        q : float
+            Encoder step [rad].
+        sigma : ndarray, shape (7,)
+            Noise level per channel (CHANNELS order) [rad or m].
+        draws : int
+            Number of simulated errors.
+        rng : numpy.random.Generator
+            Source of the random phases and noise.
+
+        Returns
+        -------
+        ndarray, shape (draws, n_p)
+            One row ``J^T e_b`` per draw.
         """
         jac = self._cache[2].reshape(self.S, self.L, len(CHANNELS), self.n_p)
         theta_fit = np.transpose(self.theta, (2, 0, 1)) - self.last_raw[..., :4]  # (S, L, 4)
@@ -427,14 +617,28 @@ class _Problem:
         return out
 
     def fun(self, z: np.ndarray) -> np.ndarray:
+        """The residuals of :meth:`evaluate` (for ``least_squares``)."""
         return self.evaluate(z)[0]
 
     def jac(self, z: np.ndarray) -> np.ndarray:
+        """The Jacobian of :meth:`evaluate` (for ``least_squares``)."""
         return self.evaluate(z)[1]
 
     def settle(self, z: np.ndarray, tol: float = 1e-9, max_iter: int = 5) -> None:
-        """Gauss-Newton steps on the u0 alone at fixed z until the cost they would still
-        remove is below ``tol`` of the cost."""
+        """Gauss-Newton steps on the u0 alone at fixed z until the cost they would remove is small.
+
+        Stops when that cost is below ``tol`` of the cost, or after ``max_iter`` steps;
+        ``last_eval`` holds the last evaluation, made before the final u0 step.
+
+        Parameters
+        ----------
+        z : ndarray, shape (n_p,)
+            Values of the fitted parameters.
+        tol : float
+            Relative cost reduction below which the u0 count as settled.
+        max_iter : int
+            Most steps.
+        """
         for _ in range(max_iter):
             self._cache = None
             self.last_eval = self.evaluate(z)
@@ -447,9 +651,32 @@ class _Problem:
 def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str, float],
                      fitted: Sequence[str], *, segment_s: float = SEGMENT_S,
                      max_nfev: int = 30, fw: np.ndarray | None = None) -> OEResult:
-    """Refine ``start`` (all 8 parameters by name) by output error; fit the names in
-    ``fitted``, hold the others at their ``start`` value; ``fw``: estimated yaw-rate
-    disturbance at the samples, if any. See the module docstring."""
+    """Refine ``start`` (all 8 parameters by name) by output error.
+
+    See the module docstring.
+
+    Parameters
+    ----------
+    data : IdentData
+        The fit part of the log.
+    geometry : RobotParams
+        Supplies ``r``, ``a`` and ``w_eps``.
+    start : mapping of str to float
+        All 8 parameters by name: the starting values.
+    fitted : sequence of str
+        The names to fit; the others are held at their ``start`` value.
+    segment_s : float
+        Target segment length [s].
+    max_nfev : int
+        Most evaluations of each ``least_squares`` run.
+    fw : ndarray, shape (N,), optional
+        Estimated yaw-rate disturbance at the samples [rad/s], if any.
+
+    Returns
+    -------
+    OEResult
+        The estimate, its covariance and the fit's diagnostics.
+    """
     t0 = time.perf_counter()
     values0 = np.array([float(start[n]) for n in PARAM_NAMES])
     fit_mask = np.array([n in fitted for n in PARAM_NAMES])

@@ -1,6 +1,6 @@
-"""Linear least squares on the projected wheel equations (DESIGN.md section 6).
+"""Linear least squares on the projected wheel equations (docs/design.md §6).
 
-Per sample, the wheel equations projected onto the body (DESIGN.md section 2) read
+Per sample, the wheel equations projected onto the body (docs/design.md §2) read
 
     (1/r) F^T tau = Mq vdot + (Jw/r^2) F^T Fdot v + (1/r) F^T (D w + Fc(w)),
 
@@ -31,8 +31,8 @@ Covariance: the residuals are correlated over the Savitzky-Golay window, so the 
 is used instead (it equals ``sigma^2 (A^T A)^-1`` for white, homoscedastic residuals).
 
 Identifiability: a column that explains less than ``EXCITATION_MIN`` of the generalized force
-(at the DESIGN.md default value of its parameter) is "not excited"; a column whose variance
-inflation factor (uncentred, of the unit-norm columns) exceeds ``VIF_MAX`` is nearly a
+(at the default value of its parameter, docs/design.md §2.1) is "not excited"; a column whose
+variance inflation factor (uncentred, of the unit-norm columns) exceeds ``VIF_MAX`` is nearly a
 combination of the others. Such a parameter is held at its default for the fit (moved to
 the left-hand side, like a ``fixed`` one) and flagged, together with the parameters it is
 confounded with; a parameter whose 95 % interval is wider than its value is flagged too.
@@ -59,7 +59,7 @@ N_INERTIAL = 4
 VIF_MAX = 1e6
 """Largest accepted variance inflation factor: above it the part of a column independent of
 the others is below 0.1 % of its norm, at the level of sampling and integration errors."""
-HOLD_ORDER = ("Jw", "Jz", "fc4", "fc3", "fc2", "fc1", "D_theta", "m")
+HOLD_ORDER = ("Jw", "Jz", *reversed(Friction.FEEDFORWARD_PARAMETERS), "D_theta", "m")
 """Which of several mutually dependent parameters is held at its default: the wheel inertia
 first (it has the smallest effect on the motion), the mass last."""
 EXCITATION_MIN = 1e-6
@@ -69,7 +69,18 @@ Z95 = 1.959963984540054
 
 
 def default_values(base: RobotParams) -> np.ndarray:
-    """The parameters of ``base`` in PARAM_NAMES order."""
+    """The parameters of ``base`` in PARAM_NAMES order.
+
+    Parameters
+    ----------
+    base : RobotParams
+        The robot.
+
+    Returns
+    -------
+    ndarray, shape (8,)
+        ``m, Jz, Jw, D_theta, fc1..fc4`` of ``base`` (SI units of :data:`PARAMETERS`).
+    """
     values = base.values()
     return np.array([values[n] for n in PARAM_NAMES], dtype=float)
 
@@ -78,7 +89,14 @@ def default_values(base: RobotParams) -> np.ndarray:
 class Regressor:
     """Stacked rows ``A theta = b``: three per sample (body x, body y, yaw / a).
 
-    A: (3n, 8) in PARAM_NAMES order; b: (3n,); samples: (n,) indices into the log.
+    Attributes
+    ----------
+    A : ndarray, shape (3n, 8)
+        Regressor, columns in PARAM_NAMES order.
+    b : ndarray, shape (3n,)
+        Filtered generalized force [N].
+    samples : ndarray, shape (n,)
+        Indices into the log of the rows' samples.
     """
 
     A: np.ndarray
@@ -94,7 +112,7 @@ def _windows(x: np.ndarray, length: int, count: int, step: int = 1) -> np.ndarra
 def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
                     window: int | None = None, fine: int = 8,
                     fw: np.ndarray | None = None) -> Regressor:
-    """The body-frame rows of DESIGN.md section 6 at every sample a full window from the ends.
+    """The body-frame rows of docs/design.md §6 at every sample a full window from the ends.
 
     Consistent filtering: the SG second derivative of the encoder angles is exactly the
     acceleration smoothed by the kernel g of
@@ -109,10 +127,36 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     * Coulomb terms ``tanh(w_i / w_eps)``: on a grid ``fine`` times finer than the log, with
       the SG speeds interpolated linearly, so reversals between samples are resolved.
 
-    fw: yaw-rate disturbance (N,) if the log has one (:func:`~identification.derivatives.
-    yaw_drift`): the body then turns at ``phidot = vphi + fw``, so the world acceleration of
-    the m column is ``udot + phidot S u`` and the Jw column gains ``fw S u``
-    (``S u = [-u_y, u_x]``).
+    Parameters
+    ----------
+    theta : ndarray, shape (N, 4)
+        Cumulative encoder angles [rad].
+    tau : ndarray, shape (N, 4)
+        Torques [N m] held on ``[t_k, t_k+1)``.
+    dt : float
+        Sampling step [s].
+    geometry : RobotParams
+        Supplies ``r``, ``a`` and ``w_eps``.
+    window : int, optional
+        SG window (samples); default :func:`~identification.derivatives.sg_window` of
+        ``dt``.
+    fine : int
+        The Coulomb terms are evaluated on a grid ``fine`` times finer than the log.
+    fw : ndarray, shape (N,), optional
+        Yaw-rate disturbance [rad/s] if the log has one
+        (:func:`~identification.derivatives.yaw_drift`): the body then turns at
+        ``phidot = vphi + fw``, so the world acceleration of the m column is
+        ``udot + phidot S u`` and the Jw column gains ``fw S u`` (``S u = [-u_y, u_x]``).
+
+    Returns
+    -------
+    Regressor
+        Three rows per sample ``window // 2 .. N - 1 - window // 2``.
+
+    Raises
+    ------
+    ValueError
+        If the log has no more samples than the window.
     """
     theta = np.asarray(theta, dtype=float)
     tau = np.asarray(tau, dtype=float)
@@ -165,11 +209,32 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
 class LinearEstimate:
     """Result of :func:`fit_linear` (all arrays in PARAM_NAMES order).
 
-    values: estimates (held and fixed parameters at their held value); cov: (8, 8)
-    covariance (zero rows/columns for held and fixed ones); ci95: (8, 2); estimated: which
-    were fitted; identifiable and reasons: the verdict per parameter; vif: variance inflation
-    factors of the fitted columns (nan for the others); condition_number of the scaled
-    regressor; sigma: residual standard deviation of the translation and (yaw / a) rows [N].
+    Attributes
+    ----------
+    values : ndarray, shape (8,)
+        Estimates (held and fixed parameters at their held value).
+    cov : ndarray, shape (8, 8)
+        Covariance (zero rows/columns for held and fixed ones).
+    ci95 : ndarray, shape (8, 2)
+        95 % intervals ``values +- 1.96 sd``.
+    estimated : ndarray of bool, shape (8,)
+        Which were fitted.
+    identifiable : ndarray of bool, shape (8,)
+        The verdict per parameter.
+    reasons : dict of str to str
+        Why a parameter is fixed, held or not identifiable, by name.
+    vif : ndarray, shape (8,)
+        Variance inflation factors of the fitted columns (nan for the others).
+    condition_number : float
+        Condition number of the scaled regressor.
+    sigma : tuple of float
+        Residual standard deviation of the translation and (yaw / a) rows [N].
+    rows : int
+        Number of regression rows (three per sample).
+    held : dict of str to float
+        Parameters held at their default for the fit (not excited or nearly dependent).
+    confounded : dict of str to str
+        Fitted parameter -> the held parameter it is confounded with.
     """
 
     values: np.ndarray
@@ -186,17 +251,44 @@ class LinearEstimate:
     confounded: dict[str, str] = field(default_factory=dict)
 
     def uncertain(self) -> list[str]:
-        """Estimated parameters flagged only because their interval is wider than the value."""
+        """Estimated parameters flagged only because their interval is wider than the value.
+
+        Returns
+        -------
+        list of str
+            Their names, in PARAM_NAMES order.
+        """
         return [n for j, n in enumerate(PARAM_NAMES) if self.estimated[j]
                 and not self.identifiable[j] and n not in self.confounded]
 
     def as_dict(self) -> dict[str, float]:
-        """Estimates by name."""
+        """Estimates by name.
+
+        Returns
+        -------
+        dict of str to float
+            ``values`` keyed by PARAM_NAMES.
+        """
         return {n: float(v) for n, v in zip(PARAM_NAMES, self.values, strict=True)}
 
 
 def collinearity(As: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Condition number, VIFs and the weakest right singular vector of unit-norm columns."""
+    """Condition number, VIFs and the weakest right singular vector of unit-norm columns.
+
+    Parameters
+    ----------
+    As : ndarray, shape (rows, p)
+        Regressor with columns scaled to unit norm.
+
+    Returns
+    -------
+    cond : float
+        Ratio of the largest to the smallest singular value (inf when rank deficient).
+    vif : ndarray, shape (p,)
+        Uncentred variance inflation factor of each column.
+    weak : ndarray, shape (p,)
+        Right singular vector of the smallest singular value.
+    """
     _, s, vt = np.linalg.svd(As, full_matrices=False)
     with np.errstate(divide="ignore"):
         inv_s2 = np.where(s > 0, 1.0 / s**2, np.inf)
@@ -207,7 +299,24 @@ def collinearity(As: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
 
 def hac_covariance(As: np.ndarray, e: np.ndarray, rows_per_sample: int, lag: int
                    ) -> np.ndarray:
-    """Newey-West covariance of LS coefficients for rows grouped by sample (Bartlett lag)."""
+    """Newey-West covariance of LS coefficients for rows grouped by sample (Bartlett lag).
+
+    Parameters
+    ----------
+    As : ndarray, shape (rows, p)
+        Regressor of the least-squares problem.
+    e : ndarray, shape (rows,)
+        Residuals at the solution.
+    rows_per_sample : int
+        Consecutive rows that belong to one sample (summed before the lags).
+    lag : int
+        Bartlett lag in samples.
+
+    Returns
+    -------
+    ndarray, shape (p, p)
+        Sandwich covariance, with the small-sample factor ``n / (n - p)``.
+    """
     n = len(e) // rows_per_sample
     p = As.shape[1]
     g = (As * e[:, None]).reshape(n, rows_per_sample, p).sum(axis=1)
@@ -228,10 +337,29 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
                lag: int = 15) -> LinearEstimate:
     """Bounded, weighted, scaled least squares on ``reg`` (see the module docstring).
 
-    fixed: parameters held at known values (moved to the left-hand side); base: default
-    values for parameters that cannot be estimated (DESIGN.md section 2 table by default);
-    lag: Newey-West lag in samples (the SG window). Raises IdentificationError when the log
-    does not excite the robot at all or no parameter can be estimated.
+    Parameters
+    ----------
+    reg : Regressor
+        The rows of :func:`build_regressor`.
+    fixed : mapping of str to float, optional
+        Parameters held at known values (moved to the left-hand side).
+    base : RobotParams, optional
+        Default values for parameters that cannot be estimated (docs/design.md §2.1 by
+        default).
+    source : str
+        Name of the log, for the messages.
+    lag : int
+        Newey-West lag in samples (the SG window).
+
+    Returns
+    -------
+    LinearEstimate
+        Estimates, covariance, intervals and verdicts.
+
+    Raises
+    ------
+    IdentificationError
+        When the log does not excite the robot at all or no parameter can be estimated.
     """
     base = base or RobotParams()
     fixed = dict(fixed or {})

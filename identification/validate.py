@@ -1,4 +1,4 @@
-"""Validation of an identified model on data not used to fit it (DESIGN.md section 6).
+"""Validation of an identified model on data not used to fit it (docs/design.md §6).
 
 The model is run free (simulation, not one-step prediction) with the logged torques from
 the first sample of the validation data where the Savitzky-Golay estimates are centred
@@ -29,7 +29,20 @@ CHANNEL_UNITS = ("rad/s",) * 4 + ("m", "m", "rad")
 
 
 def nrmse(y: np.ndarray, yhat: np.ndarray) -> float:
-    """NRMSE fit [%] of ``yhat`` to ``y`` (1-D)."""
+    """NRMSE fit [%] of ``yhat`` to ``y`` (1-D).
+
+    Parameters
+    ----------
+    y : ndarray, shape (N,)
+        Measured channel.
+    yhat : ndarray, shape (N,)
+        Simulated channel.
+
+    Returns
+    -------
+    float
+        ``100 (1 - ||y - yhat|| / ||y - mean(y)||)`` [%]; nan when ``y`` is constant.
+    """
     spread = float(np.linalg.norm(y - np.mean(y)))
     if spread == 0.0:
         return float("nan")
@@ -40,8 +53,16 @@ def nrmse(y: np.ndarray, yhat: np.ndarray) -> float:
 class ValidationResult:
     """Measured and simulated channels (CHANNELS order) on the validation data.
 
-    description: which data (held-out tail or second log); time: (N,); measured, simulated:
-    (N, 7); nrmse: fit per channel [%].
+    Attributes
+    ----------
+    description : str
+        Which data (held-out tail or second log).
+    time : ndarray, shape (N,)
+        Sample instants [s].
+    measured, simulated : ndarray, shape (N, 7)
+        The channels (units CHANNEL_UNITS).
+    nrmse : dict of str to float
+        Fit per channel [%].
     """
 
     description: str
@@ -61,10 +82,27 @@ def free_run(params: RobotParams, data: IdentData, start: int,
              ) -> tuple[np.ndarray, np.ndarray]:
     """Simulate ``params`` with the torques of ``data`` from sample ``start`` on.
 
-    Returns (simulated, measured), each (N - start, 7) in CHANNELS order; the initial state
-    comes from the SG-smoothed encoder speeds and pose at ``start``; fw: estimated yaw-rate
-    disturbance at the samples of ``data``, if any (the translation disturbance is unknown,
-    so a disturbed pose drifts away from the free run).
+    The initial state comes from the SG-smoothed encoder speeds and pose at ``start``.
+
+    Parameters
+    ----------
+    params : RobotParams
+        The model to run.
+    data : IdentData
+        The validation data.
+    start : int
+        First sample of the free run.
+    n_sub : int, optional
+        RK4 substeps per log step (default: :func:`~identification.output_error.substeps`).
+    fw : ndarray, shape (N,), optional
+        Estimated yaw-rate disturbance at the samples of ``data``, if any (the translation
+        disturbance is unknown, so a disturbed pose drifts away from the free run).
+
+    Returns
+    -------
+    simulated, measured : ndarray, shape (N - start, 7)
+        In CHANNELS order; the measured wheel speeds are the SG estimates from the encoders,
+        the measured pose is the logged one.
     """
     window = sg_window(data.dt)
     w_meas = sg(data.theta, data.dt, window, 1)
@@ -92,7 +130,26 @@ def free_run(params: RobotParams, data: IdentData, start: int,
 
 def validate(params: RobotParams, data: IdentData, description: str,
              fw: np.ndarray | None = None) -> ValidationResult:
-    """Free-run fit of ``params`` on ``data`` (module docstring); fw as for free_run."""
+    """Free-run fit of ``params`` on ``data`` (module docstring); fw as for free_run.
+
+    The run starts half an SG window into ``data``.
+
+    Parameters
+    ----------
+    params : RobotParams
+        The identified model.
+    data : IdentData
+        The validation data.
+    description : str
+        Which data it is (held-out tail or second log).
+    fw : ndarray, shape (N,), optional
+        As for :func:`free_run`.
+
+    Returns
+    -------
+    ValidationResult
+        The channels and their NRMSE fit.
+    """
     start = sg_window(data.dt) // 2
     simulated, measured = free_run(params, data, start, fw=fw)
     fits = {name: nrmse(measured[:, i], simulated[:, i]) for i, name in enumerate(CHANNELS)}

@@ -20,8 +20,20 @@ WITHOUT_OBSERVER = {"eso-etmpc": "etmpc", "smo-hetmpc": "hetmpc", "ekf-hetmpc": 
 def table1(metrics: dict[str, dict]) -> pd.DataFrame:
     """Table 1 (triggers and improvement) with IAE and ISE per axis, one row per controller.
 
-    improvement_pct: fewer MPC solves than plain MPC, in %; improvement_vs_base_pct: the same
-    against the controller without the observer (the paper's note 2).
+    Parameters
+    ----------
+    metrics : dict of str to dict
+        Controller name -> its metrics (``triggers``, ``iae``, ``ise``, ``qp_failures``,
+        ``mpc_solve_ms``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Indexed by controller, with ``triggers``; ``improvement_pct``: fewer MPC solves than
+        plain MPC, in % (None without an ``mpc`` run); ``improvement_vs_base_pct``: the same
+        against the controller without the observer (the paper's note 2; None when that
+        one was not run); ``iae_x`` .. ``ise_phi``, ``qp_failures`` and
+        ``solve_ms_median``.
     """
     rows = []
     base = metrics.get("mpc", {}).get("triggers")
@@ -42,7 +54,18 @@ def table1(metrics: dict[str, dict]) -> pd.DataFrame:
 
 
 def format_table1(table: pd.DataFrame) -> str:
-    """Table 1 as text."""
+    """Table 1 as text.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        As returned by :func:`table1`.
+
+    Returns
+    -------
+    str
+        One line per controller: triggers, improvement (vs base), IAE x, y, phi, ISE x, y.
+    """
     lines = [f"{'method':<12}{'triggers':>9}{'improv.':>9}{'(vs base)':>10}"
              f"{'IAE x':>8}{'IAE y':>8}{'IAE phi':>8}{'ISE x':>8}{'ISE y':>8}"]
     for name, r in table.iterrows():
@@ -63,7 +86,32 @@ def compare(
 ) -> dict[str, dict]:
     """Run each controller on ``scenario``; write ``summary.json``, ``table1.csv``, figures.
 
-    Each controller's log and metrics go to ``out_dir/NAME/``. Returns name -> metrics.
+    Each controller's log and metrics go to ``out_dir/NAME/``; Table 1 is printed.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario to run.
+    out_dir : Path
+        Where everything is written.
+    controllers : list of str, optional
+        Controller names (default: the paper's controllers).
+    params : RobotParams, optional
+        The controllers' model (default: the plant's parameters).
+    progress : bool
+        Show a progress bar.
+    workers : int, optional
+        Processes, as for :func:`mwmr.parallel.run_many`.
+
+    Returns
+    -------
+    dict of str to dict
+        Controller name -> metrics.
+
+    Raises
+    ------
+    RunError
+        If any controller's run failed (all the failures in one message).
     """
     out_dir = Path(out_dir)
     names = list(controllers or PAPER_CONTROLLERS)

@@ -27,7 +27,7 @@ from mwmr import plots
 from mwmr.parallel import Job, run_many
 from plant_fmu.files import write_atomic, write_json_atomic
 
-#: pose noise std [m, m, rad]: 1 mm goes with 0.002 rad (as in the identification issue)
+#: pose noise std [m, m, rad]: 1 mm goes with 0.002 rad (a motion-capture or lidar pose)
 NOISE = {"0mm": (0.0, 0.0, 0.0), "1mm": (0.001, 0.001, 0.002), "5mm": (0.005, 0.005, 0.01)}
 #: disturbance shapes; "paper" keeps the scenario's own [disturbance] (eq. 35)
 SHAPES = {
@@ -55,7 +55,22 @@ COMPONENTS = ("fx", "fy", "fw")
 
 
 def case_scenario(scenario, noise: str, shape: str):
-    """The scenario of one sweep case."""
+    """The scenario of one sweep case.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The base scenario.
+    noise : str
+        Key of NOISE: the pose noise.
+    shape : str
+        Key of SHAPES: the disturbance ("paper" keeps the scenario's).
+
+    Returns
+    -------
+    Scenario
+        A copy with ``sensors.pose_noise`` and the disturbance overridden.
+    """
     overrides = {"sensors.pose_noise": list(NOISE[noise])}
     if SHAPES[shape] is not None:
         overrides.update({f"disturbance.{k}": v for k, v in SHAPES[shape].items()})
@@ -63,7 +78,24 @@ def case_scenario(scenario, noise: str, shape: str):
 
 
 def replay(observer, log: pd.DataFrame, step: float) -> tuple[np.ndarray, float]:
-    """Feed an observer the logged measurements; returns estimates (N, 3) and CPU s/update."""
+    """Feed an observer the logged measurements; returns estimates (N, 3) and CPU s/update.
+
+    Parameters
+    ----------
+    observer : object
+        An observer of :mod:`controller.observers` (``reset``, ``update``).
+    log : pandas.DataFrame
+        A run's log with ``x y phi theta1..theta4``.
+    step : float
+        The log's step [s]; the encoder increments divided by it are the wheel speeds.
+
+    Returns
+    -------
+    est : ndarray, shape (N, 3)
+        Estimates of ``fx, fy, fw`` (row 0 is zero: the observer is reset there).
+    cpu : float
+        CPU time per update [s].
+    """
     pose = log[["x", "y", "phi"]].to_numpy()
     theta = log[["theta1", "theta2", "theta3", "theta4"]].to_numpy()
     est = np.zeros((len(log), 3))
@@ -76,9 +108,26 @@ def replay(observer, log: pd.DataFrame, step: float) -> tuple[np.ndarray, float]
 
 
 def estimate_stats(times: np.ndarray, est: np.ndarray, truth: np.ndarray) -> dict:
-    """Per component: RMSE after SETTLE_S; settling time, the longest stretch of time the
-    error spends outside BAND (the initial convergence, or the recovery after a step);
-    chattering, the total variation of the estimate per second."""
+    """Per component: RMSE after SETTLE_S, settling time and chattering.
+
+    The settling time is the longest stretch of time the error spends outside BAND (the
+    initial convergence, or the recovery after a step); chattering is the total variation
+    of the estimate per second.
+
+    Parameters
+    ----------
+    times : ndarray, shape (N,)
+        Sample instants [s], uniform.
+    est : ndarray, shape (N, 3)
+        Estimates of ``fx, fy, fw`` [m/s, m/s, rad/s].
+    truth : ndarray, shape (N, 3)
+        The true disturbance.
+
+    Returns
+    -------
+    dict
+        COMPONENTS -> ``{"rmse", "settling_s", "chattering_per_s"}``.
+    """
     out = {}
     after = times >= SETTLE_S
     step = float(times[1] - times[0])
@@ -100,8 +149,29 @@ def estimator_study(scenario, out_dir: Path, progress: bool = True, quick: bool 
                     workers: int | None = None) -> dict:
     """Run the sweep; write ``summary.json``, ``open_loop.csv``, ``closed_loop.csv``, plots.
 
-    quick: runs of at most 40 s and only the noise-free and 5 mm cases of the paper's
-    disturbance.
+    Parameters
+    ----------
+    scenario : Scenario
+        The base scenario.
+    out_dir : Path
+        Where the files are written.
+    progress : bool
+        Show a progress bar.
+    quick : bool
+        Runs of at most 40 s and only the noise-free and 5 mm cases of the paper's
+        disturbance.
+    workers : int, optional
+        Processes, as for :func:`mwmr.parallel.run_many`.
+
+    Returns
+    -------
+    dict
+        The summary: scenario, ``settle_s``, ``band`` and the open- and closed-loop rows.
+
+    Raises
+    ------
+    RunError
+        If any run failed.
     """
     out_dir = Path(out_dir)
     if quick and scenario.simulation.duration > 40.0:

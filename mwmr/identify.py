@@ -10,8 +10,18 @@ from plant_fmu.files import write_json_atomic, write_text_atomic
 
 
 def write_results(result: IdentResult, out_json: str | Path) -> None:
-    """Write ``out_json`` (DESIGN.md 5a), the parameter TOML beside it (same stem,
-    ``.toml``) and the validation plot (``<stem>_validation.png``), each atomically."""
+    """Write ``out_json``, the parameter TOML and the validation plot, each atomically.
+
+    The JSON is that of docs/design.md §5a; the TOML goes beside it (same stem, ``.toml``)
+    and so does the plot (``<stem>_validation.png``, only with validation data).
+
+    Parameters
+    ----------
+    result : IdentResult
+        What :func:`identification.identify.identify` returned.
+    out_json : str or Path
+        The JSON report.
+    """
     out_json = Path(out_json)
     plot = None
     if result.validation is not None:

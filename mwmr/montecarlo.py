@@ -19,7 +19,20 @@ from plant_fmu.files import write_atomic, write_json_atomic
 
 
 def trial_scenario(scenario, i: int):
-    """The scenario of trial i (eq. 36): start x0 + 0.01 i, disturbance scaled by i / 10."""
+    """The scenario of trial i (eq. 36): start x0 + 0.01 i, disturbance scaled by i / 10.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The base scenario.
+    i : int
+        Trial number, from 1.
+
+    Returns
+    -------
+    Scenario
+        A copy with ``plant.x0`` [m] and ``disturbance.scale`` overridden.
+    """
     return scenario.with_overrides(**{
         "plant.x0": scenario.plant.x0 + 0.01 * i,
         "disturbance.scale": scenario.disturbance.scale * i / 10.0,
@@ -27,7 +40,23 @@ def trial_scenario(scenario, i: int):
 
 
 def trial_row(controller: str, i: int, result: dict) -> dict:
-    """A flat row of one trial's metrics (or its error)."""
+    """A flat row of one trial's metrics (or its error).
+
+    Parameters
+    ----------
+    controller : str
+        Controller name.
+    i : int
+        Trial number.
+    result : dict
+        What :func:`mwmr.parallel.run_job` returned (``metrics``, ``error``).
+
+    Returns
+    -------
+    dict
+        ``controller``, ``trial`` and either ``triggers``, ``qp_failures``, ``wall_s``,
+        ``iae_x`` .. ``ise_phi`` or ``error``.
+    """
     row = {"controller": controller, "trial": i}
     m = result["metrics"]
     if m is None:
@@ -39,7 +68,18 @@ def trial_row(controller: str, i: int, result: dict) -> dict:
 
 
 def mean_ci95(values: np.ndarray) -> dict:
-    """Mean and 95 % confidence interval of the mean (Student t), as in Table 2."""
+    """Mean and 95 % confidence interval of the mean (Student t), as in Table 2.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n,)
+        The samples.
+
+    Returns
+    -------
+    dict
+        ``{"mean": float, "ci95": [low, high]}``; ``[None, None]`` for fewer than 2 values.
+    """
     values = np.asarray(values, dtype=float)
     mean = float(values.mean())
     if values.size < 2:
@@ -49,7 +89,19 @@ def mean_ci95(values: np.ndarray) -> dict:
 
 
 def summarize(rows: pd.DataFrame) -> dict:
-    """The summary.json of DESIGN.md section 5a from the trial rows."""
+    """The summary.json of docs/design.md §5a from the trial rows.
+
+    Parameters
+    ----------
+    rows : pandas.DataFrame
+        Rows of :func:`trial_row` without errors.
+
+    Returns
+    -------
+    dict
+        Controller -> ``triggers``, ``iae`` and ``ise`` per axis, each from
+        :func:`mean_ci95`.
+    """
     summary = {}
     for name, group in rows.groupby("controller", sort=False):
         summary[name] = {
@@ -61,7 +113,18 @@ def summarize(rows: pd.DataFrame) -> dict:
 
 
 def format_table2(summary: dict) -> str:
-    """Table 2 as text: mean [95 % CI] of TT, IAE and ISE per axis."""
+    """Table 2 as text: mean [95 % CI] of TT, IAE and ISE per axis.
+
+    Parameters
+    ----------
+    summary : dict
+        As returned by :func:`summarize`.
+
+    Returns
+    -------
+    str
+        Two lines per controller, axes x and y.
+    """
 
     def cell(s: dict, fmt: str) -> str:
         lo, hi = s["ci95"]
@@ -88,8 +151,30 @@ def montecarlo(
 ) -> dict:
     """Run the repeated trials; write ``summary.json``, ``trials.csv``, ``fig7_montecarlo.png``.
 
-    Returns the summary. Trials that end in an FMU error are listed in ``trials.csv`` with
-    their message and left out of the statistics (the count is printed).
+    Trials that end in an FMU error are listed in ``trials.csv`` with their message and left
+    out of the statistics (the count is printed).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The base scenario.
+    out_dir : Path
+        Where the files are written.
+    trials : int
+        Trials N per controller.
+    controllers : list of str, optional
+        Controller names (default: the paper's controllers).
+    workers : int, optional
+        Processes of a local Dask cluster, as for :func:`mwmr.parallel.run_many`.
+    scheduler : str, optional
+        Address of an existing Dask scheduler.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    dict
+        The summary (:func:`summarize`).
     """
     out_dir = Path(out_dir)
     names = controllers or list(PAPER_CONTROLLERS)

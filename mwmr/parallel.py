@@ -19,8 +19,19 @@ from plant_fmu.reference import RobotParams
 
 @dataclass(frozen=True)
 class Job:
-    """One run: ``controller`` on ``scenario``; ``out_dir`` keeps its log and metrics;
-    ``params`` is the controller's model (default: the plant's parameters)."""
+    """One run: ``controller`` on ``scenario``.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The scenario (sent to the workers as ``to_dict()``).
+    controller : str
+        Controller name.
+    out_dir : Path or None
+        Keeps its log and metrics.
+    params : RobotParams or None
+        The controller's model (default: the plant's parameters).
+    """
 
     scenario: object
     controller: str
@@ -30,7 +41,30 @@ class Job:
 
 def run_job(scenario_data: dict, controller: str, out_dir: str | None,
             params: RobotParams | None, fmu: str, keep_log: bool) -> dict:
-    """Run one job (also the Dask task): ``{"metrics", "log", "error"}``."""
+    """Run one job (also the Dask task): ``{"metrics", "log", "error"}``.
+
+    Parameters
+    ----------
+    scenario_data : dict
+        The scenario as ``Scenario.to_dict()``.
+    controller : str
+        Controller name.
+    out_dir : str or None
+        Where the run's log and metrics go.
+    params : RobotParams or None
+        The controller's model (default: the plant's parameters).
+    fmu : str
+        Path of the plant FMU.
+    keep_log : bool
+        Return the log DataFrame.
+
+    Returns
+    -------
+    dict
+        ``metrics`` (None on a :class:`~mwmr.master.RunError`), ``log`` (the log
+        DataFrame with ``keep_log`` and no error, else None) and ``error`` (the message, or
+        None).
+    """
     from mwmr.master import RunError, run_scenario
     from scenarios.loader import Scenario
 
@@ -47,9 +81,26 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
              progress: bool = True, keep_logs: bool = False, desc: str = "runs") -> list[dict]:
     """Run ``jobs``; returns their results in the order of ``jobs``.
 
-    workers: processes of a local Dask cluster (default: the CPU count); 1 runs in this
-    process without Dask. scheduler: address of an existing Dask scheduler (then
-    ``workers`` is ignored).
+    Parameters
+    ----------
+    jobs : list of Job
+        The runs.
+    workers : int, optional
+        Processes of a local Dask cluster (default: the CPU count); 1 (or a single job)
+        runs in this process without Dask.
+    scheduler : str, optional
+        Address of an existing Dask scheduler (then ``workers`` is ignored).
+    progress : bool
+        Show a progress bar.
+    keep_logs : bool
+        Return each run's log.
+    desc : str
+        Label of the progress bar.
+
+    Returns
+    -------
+    list of dict
+        The results of :func:`run_job`.
     """
     fmu = str(fmu_path())  # build once, before any worker needs it
     args = [(j.scenario.to_dict(), j.controller, str(j.out_dir) if j.out_dir else None,

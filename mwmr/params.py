@@ -33,7 +33,25 @@ def load_params(path: Path, base: RobotParams) -> RobotParams:
     """``base`` with the values of the TOML file at ``path``.
 
     Keys that are absent keep the base value (e.g. a parameter identify flagged as not
-    identifiable). Raises :class:`ParamsError` with one line naming the file and the key.
+    identifiable).
+
+    Parameters
+    ----------
+    path : Path
+        The parameter file.
+    base : RobotParams
+        The robot to start from.
+
+    Returns
+    -------
+    RobotParams
+        ``base`` with the file's values.
+
+    Raises
+    ------
+    ParamsError
+        With one line naming the file and the key: the file cannot be read or is not valid
+        TOML, a key is unknown, or a value is not a finite number within its bound.
     """
     try:
         data = tomllib.loads(Path(path).read_text(encoding="utf-8"))

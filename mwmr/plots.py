@@ -21,13 +21,38 @@ AXES = (("x", "m"), ("y", "m"), ("phi", "rad"))
 
 
 def save(fig: Figure, path: Path, dpi: int = 110) -> Path:
-    """Write ``fig`` as a PNG at ``path``, atomically; returns the path."""
+    """Write ``fig`` as a PNG at ``path``, atomically; returns the path.
+
+    Parameters
+    ----------
+    fig : Figure
+        The figure.
+    path : Path
+        The PNG file.
+    dpi : int
+        Resolution.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi))
     return path
 
 
 def trajectory(runs: dict[str, pd.DataFrame]) -> Figure:
-    """Fig. 2: the path in the plane against the reference."""
+    """Fig. 2: the path in the plane against the reference.
+
+    Parameters
+    ----------
+    runs : dict of str to pandas.DataFrame
+        Controller name -> log; the reference is taken from the first.
+
+    Returns
+    -------
+    Figure
+    """
     fig = Figure(figsize=(6.5, 4.5))
     ax = fig.subplots()
     first = next(iter(runs.values()))
@@ -41,7 +66,18 @@ def trajectory(runs: dict[str, pd.DataFrame]) -> Figure:
 
 
 def errors(runs: dict[str, pd.DataFrame]) -> Figure:
-    """Fig. 3: tracking errors over time, per axis."""
+    """Fig. 3: tracking errors over time, per axis.
+
+    Parameters
+    ----------
+    runs : dict of str to pandas.DataFrame
+        Controller name -> log.
+
+    Returns
+    -------
+    Figure
+        One panel per axis x, y, phi.
+    """
     fig = Figure(figsize=(7, 6.5))
     axes = fig.subplots(3, 1, sharex=True)
     for ax, (axis, unit) in zip(axes, AXES, strict=True):
@@ -55,7 +91,18 @@ def errors(runs: dict[str, pd.DataFrame]) -> Figure:
 
 
 def iae(runs: dict[str, pd.DataFrame]) -> Figure:
-    """Fig. 4: integral of the absolute tracking error over time, per axis."""
+    """Fig. 4: integral of the absolute tracking error over time, per axis.
+
+    Parameters
+    ----------
+    runs : dict of str to pandas.DataFrame
+        Controller name -> log.
+
+    Returns
+    -------
+    Figure
+        One panel per axis x, y, phi.
+    """
     fig = Figure(figsize=(10, 3.4))
     axes = fig.subplots(1, 3)
     for ax, (axis, unit) in zip(axes, AXES, strict=True):
@@ -72,7 +119,24 @@ def iae(runs: dict[str, pd.DataFrame]) -> Figure:
 
 def disturbance_estimates(times: np.ndarray, truth: np.ndarray,
                           estimates: dict[str, np.ndarray], title: str = "") -> Figure:
-    """Disturbance estimates (name -> (N, 3) array of fx, fy, fw) against the truth (N, 3)."""
+    """Disturbance estimates (name -> (N, 3) array of fx, fy, fw) against the truth (N, 3).
+
+    Parameters
+    ----------
+    times : ndarray, shape (N,)
+        Sample instants [s].
+    truth : ndarray, shape (N, 3)
+        True ``fx, fy, fw`` [m/s, m/s, rad/s].
+    estimates : dict of str to ndarray
+        Name -> (N, 3) estimates.
+    title : str
+        Title of the top panel (none if empty).
+
+    Returns
+    -------
+    Figure
+        One panel per component.
+    """
     fig = Figure(figsize=(7, 6.5))
     axes = fig.subplots(3, 1, sharex=True)
     for j, (ax, comp, unit) in enumerate(zip(axes, ("fx", "fy", "fw"), ("m/s", "m/s", "rad/s"),
@@ -90,7 +154,18 @@ def disturbance_estimates(times: np.ndarray, truth: np.ndarray,
 
 
 def disturbance(runs: dict[str, pd.DataFrame]) -> Figure:
-    """Fig. 5: the estimates of the runs that have an observer against the true disturbance."""
+    """Fig. 5: the estimates of the runs that have an observer against the true disturbance.
+
+    Parameters
+    ----------
+    runs : dict of str to pandas.DataFrame
+        Controller name -> log; the truth is taken from the first.
+
+    Returns
+    -------
+    Figure
+        As :func:`disturbance_estimates`.
+    """
     first = next(iter(runs.values()))
     hats = ["fx_hat", "fy_hat", "fw_hat"]
     estimates = {name: log[hats].to_numpy() for name, log in runs.items()
@@ -100,7 +175,17 @@ def disturbance(runs: dict[str, pd.DataFrame]) -> Figure:
 
 
 def triggers(runs: dict[str, pd.DataFrame]) -> Figure:
-    """Fig. 6: trigger instants (top) and the intervals between them (bottom)."""
+    """Fig. 6: trigger instants (top) and the intervals between them (bottom).
+
+    Parameters
+    ----------
+    runs : dict of str to pandas.DataFrame
+        Controller name -> log.
+
+    Returns
+    -------
+    Figure
+    """
     fig = Figure(figsize=(7, 5.5))
     (top, bottom) = fig.subplots(2, 1, sharex=True)
     for row, (name, log) in enumerate(runs.items()):
@@ -118,13 +203,37 @@ def triggers(runs: dict[str, pd.DataFrame]) -> Figure:
 
 
 def has_estimates(runs: dict[str, pd.DataFrame]) -> bool:
-    """Whether any run has a disturbance estimate (an observer), i.e. a Fig. 5."""
+    """Whether any run has a disturbance estimate (an observer), i.e. a Fig. 5.
+
+    Parameters
+    ----------
+    runs : dict of str to pandas.DataFrame
+        Controller name -> log.
+
+    Returns
+    -------
+    bool
+        True if some ``fx_hat``, ``fy_hat`` or ``fw_hat`` is non-zero.
+    """
     return any(np.any(log[["fx_hat", "fy_hat", "fw_hat"]].to_numpy() != 0)
                for log in runs.values())
 
 
 def all_figures(runs: dict[str, pd.DataFrame], out_dir: Path) -> list[Path]:
-    """Write Figs. 2-6 into ``out_dir`` (Fig. 5 only with an observer); returns the paths."""
+    """Write Figs. 2-6 into ``out_dir`` (Fig. 5 only with an observer); returns the paths.
+
+    Parameters
+    ----------
+    runs : dict of str to pandas.DataFrame
+        Controller name -> log.
+    out_dir : Path
+        Where the PNG files go.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
     out_dir = Path(out_dir)
     figures = {"fig2_trajectory.png": trajectory, "fig3_errors.png": errors,
                "fig4_iae.png": iae, "fig6_triggers.png": triggers}
@@ -134,7 +243,17 @@ def all_figures(runs: dict[str, pd.DataFrame], out_dir: Path) -> list[Path]:
 
 
 def montecarlo(rows: pd.DataFrame) -> Figure:
-    """Fig. 7: IAE and ISE per axis across the trials, one box per controller."""
+    """Fig. 7: IAE and ISE per axis across the trials, one box per controller.
+
+    Parameters
+    ----------
+    rows : pandas.DataFrame
+        Trial rows with ``controller`` and ``iae_*``, ``ise_*`` per axis.
+
+    Returns
+    -------
+    Figure
+    """
     fig = Figure(figsize=(11, 6))
     axes = fig.subplots(2, 3)
     names = list(dict.fromkeys(rows["controller"]))
@@ -151,7 +270,17 @@ def montecarlo(rows: pd.DataFrame) -> Figure:
 
 
 def validation(result: ValidationResult) -> Figure:
-    """Identification: measured against simulated channels of a free run, one panel each."""
+    """Identification: measured against simulated channels of a free run, one panel each.
+
+    Parameters
+    ----------
+    result : ValidationResult
+        The validation of :func:`identification.validate.validate`.
+
+    Returns
+    -------
+    Figure
+    """
     fig = Figure(figsize=(9, 12))
     axes = fig.subplots(len(CHANNELS), 1, sharex=True)
     for i, (ax, name) in enumerate(zip(axes, CHANNELS, strict=True)):

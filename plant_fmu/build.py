@@ -1,4 +1,4 @@
-"""Build the plant FMU (DESIGN.md section 3) from the C sources in ``plant_fmu/src``.
+"""Build the plant FMU (docs/design.md §3) from the C sources in ``plant_fmu/src``.
 
 The FMU (FMI 2.0, Co-Simulation and Model Exchange, model identifier ``MWMR``) is compiled
 with the system C compiler and cached under ``$MWMR_CACHE`` (default ``~/.cache/mwmr``) in a
@@ -60,7 +60,12 @@ class BuildError(RuntimeError):
 def fmi_platform() -> tuple[str, str]:
     """FMI 2.0 platform folder and shared library extension for this machine.
 
-    ``linux64``/``.so``, ``darwin64``/``.dylib``, ``win64``/``.dll`` (32-bit: ``*32``).
+    Returns
+    -------
+    platform_dir : str
+        ``linux64``, ``darwin64`` or ``win64`` (32-bit: ``*32``).
+    ext : str
+        ``.so``, ``.dylib`` or ``.dll``.
     """
     bits = "64" if sys.maxsize > 2**32 else "32"
     if sys.platform.startswith("win"):
@@ -71,7 +76,13 @@ def fmi_platform() -> tuple[str, str]:
 
 
 def cache_dir() -> Path:
-    """Where built FMUs are kept: ``$MWMR_CACHE`` or ``~/.cache/mwmr``."""
+    """Where built FMUs are kept: ``$MWMR_CACHE`` or ``~/.cache/mwmr``.
+
+    Returns
+    -------
+    Path
+        The cache folder (``~`` expanded; it need not exist yet).
+    """
     env = os.environ.get("MWMR_CACHE")
     return Path(env).expanduser() if env else Path.home() / ".cache" / "mwmr"
 
@@ -164,9 +175,24 @@ def _write_zip(dest: Path, lib: Path, platform_dir: str, ext: str) -> None:
 def build_fmu(out: Path | None = None, force: bool = False) -> Path:
     """Build (or reuse from the cache) the plant FMU and return its path.
 
-    out: if given, the FMU is also copied there (a directory or a file name) and that path
-    is returned. force: rebuild even if the cache holds an FMU for the current sources.
-    Raises BuildError when no C compiler is found or compilation fails (DESIGN.md section 3).
+    Parameters
+    ----------
+    out : Path, optional
+        If given, the FMU is also copied there and that path is returned: into an existing
+        directory as ``MWMR.fmu``, else to that file name.
+    force : bool
+        Rebuild even if the cache holds an FMU for the current sources.
+
+    Returns
+    -------
+    Path
+        The cached FMU, or its copy at ``out``.
+
+    Raises
+    ------
+    BuildError
+        When no C compiler is found or compilation fails (docs/design.md §3), or when
+        ``src/model.h`` and ``modelDescription.xml`` disagree on the GUID.
     """
     platform_dir, ext = fmi_platform()
     _check_guid()
@@ -191,7 +217,18 @@ def build_fmu(out: Path | None = None, force: bool = False) -> Path:
 
 
 def fmu_path() -> Path:
-    """Path of the up-to-date plant FMU in the cache (built on first use)."""
+    """Path of the up-to-date plant FMU in the cache (built on first use).
+
+    Returns
+    -------
+    Path
+        The cached FMU, as returned by :func:`build_fmu` without arguments.
+
+    Raises
+    ------
+    BuildError
+        As :func:`build_fmu`.
+    """
     return build_fmu()
 
 

@@ -18,7 +18,20 @@ from pathlib import Path
 def write_atomic(path: Path, write: Callable[[Path], None]) -> None:
     """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it to ``path``.
 
-    A failure while writing leaves any earlier ``path`` untouched and no partial file.
+    A failure while writing leaves any earlier ``path`` untouched and no partial file. The
+    parent folder is created if needed; the file gets the ordinary permissions of the umask.
+
+    Parameters
+    ----------
+    path : Path
+        The file to write.
+    write : callable
+        Called with the temporary file's path; writes the whole content there.
+
+    Raises
+    ------
+    BaseException
+        Whatever ``write`` or the rename raises, after the temporary file is removed.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -36,10 +49,26 @@ def write_atomic(path: Path, write: Callable[[Path], None]) -> None:
 
 
 def write_json_atomic(path: Path, data: object) -> None:
-    """Write ``data`` as indented JSON, atomically."""
+    """Write ``data`` as indented JSON, atomically.
+
+    Parameters
+    ----------
+    path : Path
+        The file to write.
+    data : object
+        Anything ``json.dumps`` accepts.
+    """
     write_atomic(path, lambda tmp: tmp.write_text(json.dumps(data, indent=2) + "\n"))
 
 
 def write_text_atomic(path: Path, text: str) -> None:
-    """Write text atomically."""
+    """Write text atomically.
+
+    Parameters
+    ----------
+    path : Path
+        The file to write.
+    text : str
+        The whole content.
+    """
     write_atomic(path, lambda tmp: tmp.write_text(text))

@@ -1,4 +1,4 @@
-"""The FMU's variables as a table, for ``mwmr info`` (DESIGN.md sections 3 and 5a)."""
+"""The FMU's variables as a table, for ``mwmr info`` (docs/design.md §3 and §5a)."""
 
 from __future__ import annotations
 
@@ -13,8 +13,17 @@ COLUMNS = ("name", "causality", "variability", "unit", "start", "description")
 def variables_table(fmu: Path) -> list[dict[str, Any]]:
     """One row per model variable of the FMU, in modelDescription order.
 
-    Each row has the keys name, causality, variability, unit, start, description (strings;
-    empty when the attribute is absent), plus type and value_reference.
+    Parameters
+    ----------
+    fmu : Path
+        The FMU file.
+
+    Returns
+    -------
+    list of dict
+        Each row has the keys name, causality, variability, unit, start, description
+        (strings; empty when the attribute is absent; the unit falls back to that of the
+        declared type), plus type and value_reference.
     """
     md = read_model_description(str(fmu))
     rows: list[dict[str, Any]] = []
@@ -36,7 +45,20 @@ def variables_table(fmu: Path) -> list[dict[str, Any]]:
 
 
 def format_table(rows: list[dict[str, Any]], columns: tuple[str, ...] = COLUMNS) -> str:
-    """Plain-text table of the rows (as returned by ``variables_table``), columns aligned."""
+    """Plain-text table of the rows (as returned by ``variables_table``), columns aligned.
+
+    Parameters
+    ----------
+    rows : list of dict
+        The rows; a missing key gives an empty cell.
+    columns : tuple of str
+        The keys to show, in order (default: COLUMNS).
+
+    Returns
+    -------
+    str
+        A header line, a dashed rule and one line per row.
+    """
     cells = [[str(row.get(c, "")) for c in columns] for row in rows]
     widths = [max([len(c)] + [len(r[i]) for r in cells]) for i, c in enumerate(columns)]
 

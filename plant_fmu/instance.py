@@ -26,6 +26,16 @@ def recording_callbacks(messages: list[tuple[int, str, str]]) -> fmi2CallbackFun
     """FMI callbacks whose logger appends ``(status, category, message)`` to ``messages``.
 
     Keep the returned object alive as long as the instance that uses it.
+
+    Parameters
+    ----------
+    messages : list of tuple of (int, str, str)
+        Where the logger appends the FMU's messages (FMI status, category, text).
+
+    Returns
+    -------
+    fmi2CallbackFunctions
+        The logger and FMPy's ``calloc``/``free`` as memory callbacks.
     """
 
     def logger(_env, _name, status, category, message) -> None:
@@ -46,7 +56,29 @@ class PlantError(RuntimeError):
 class PlantInstance:
     """The plant FMU as a Co-Simulation slave: set parameters, step, read outputs.
 
-    start_values: FMU parameter name -> value (``model_variant`` set as an Integer).
+    Parameters
+    ----------
+    fmu : Path
+        The FMU file.
+    start_values : dict of str to float
+        FMU parameter name -> value, set in initialization mode (``model_variant`` set as an
+        Integer).
+    name : str
+        FMI instance name.
+
+    Attributes
+    ----------
+    refs : dict of str to int
+        Value reference of every model variable by name.
+    messages : list of tuple of (int, str, str)
+        What the FMU logged: ``(status, category, message)``.
+    slave : FMU2Slave
+        The FMPy slave.
+
+    Raises
+    ------
+    PlantError
+        If initialization fails (the instance is then closed).
     """
 
     def __init__(self, fmu: Path, start_values: dict[str, float], name: str = "plant") -> None:
@@ -86,11 +118,32 @@ class PlantInstance:
             raise PlantError(logged or str(exc)) from None
 
     def outputs(self) -> list[float]:
-        """The outputs in OUTPUTS order."""
+        """The outputs in OUTPUTS order.
+
+        Returns
+        -------
+        list of float
+            ``x y phi vx vy vphi w1..w4 theta1..theta4`` (SI units).
+        """
         return self.slave.getReal(self._out)
 
     def step(self, inputs: Sequence[float], t: float, h: float) -> None:
-        """Set the inputs (INPUTS order) and advance from ``t`` by ``h``."""
+        """Set the inputs (INPUTS order) and advance from ``t`` by ``h``.
+
+        Parameters
+        ----------
+        inputs : sequence of float
+            ``tau1..tau4`` [N m] and ``fx fy fw`` [m/s, m/s, rad/s].
+        t : float
+            Current communication point [s].
+        h : float
+            Communication step size [s].
+
+        Raises
+        ------
+        PlantError
+            If an FMI call fails; the message carries what the FMU logged.
+        """
         self._call(self.slave.setReal, self._in, list(inputs))
         self._call(lambda: self.slave.doStep(currentCommunicationPoint=t,
                                              communicationStepSize=h))

@@ -30,12 +30,28 @@ Bound = Literal["positive", "nonnegative", "finite", "choice"]
 
 @dataclass(frozen=True)
 class Parameter:
-    """One FMU parameter: the facts ``model.c``, ``modelDescription.xml``, the scenario's
-    ``[plant]`` section and the identification report share.
+    """One FMU parameter: the facts its users share.
 
-    name: FMU variable name; unit: FMI unit string; default: start value; description: the
-    FMU's description text; bound: what values are valid ("positive" > 0, "nonnegative"
-    >= 0, "finite", "choice": one of ``choices``); identified: fitted by identification.
+    ``model.c``, ``modelDescription.xml``, the scenario's ``[plant]`` section and the
+    identification report all take these facts from here.
+
+    Attributes
+    ----------
+    name : str
+        FMU variable name.
+    unit : str
+        FMI unit string.
+    default : float
+        Start value.
+    description : str
+        The FMU's description text.
+    bound : {"positive", "nonnegative", "finite", "choice"}
+        What values are valid: "positive" > 0, "nonnegative" >= 0, "finite", "choice": one
+        of ``choices``.
+    identified : bool
+        Whether identification fits it.
+    choices : tuple of int
+        The allowed values when ``bound`` is "choice" (empty otherwise).
     """
 
     name: str
@@ -73,7 +89,7 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("vx0", "m/s", 0.0, "initial wheel-driven world velocity along x"),
     Parameter("vy0", "m/s", 0.0, "initial wheel-driven world velocity along y"),
     Parameter("vphi0", "rad/s", 0.0, "initial yaw rate"),
-    Parameter("model_variant", "", 0, "0: Newton-Euler dynamics (docs/design.md section 2); "
+    Parameter("model_variant", "", 0, "0: Newton-Euler dynamics (docs/design.md §2); "
               "1: the paper's eq. (10)", "choice", choices=(0, 1)),
 )
 PARAMETER = {p.name: p for p in PARAMETERS}
@@ -90,10 +106,26 @@ def _default(name: str) -> float:
 class RobotParams:
     """Physical parameters of the robot; defaults, units and meanings in :data:`PARAMETERS`.
 
-    m: total mass [kg]; Jz: yaw inertia [kg m^2]; Jw: wheel inertia incl. reflected motor
-    inertia [kg m^2]; D_theta: viscous wheel friction [N m s/rad]; fc: Coulomb friction
-    torque per wheel [N m]; r: wheel radius [m]; L, l: half wheel base and half track [m];
-    w_eps: speed scale of the smooth sign [rad/s]; model_variant: 0 Newton-Euler, 1 eq. (10).
+    Attributes
+    ----------
+    m : float
+        Total mass [kg].
+    Jz : float
+        Yaw inertia [kg m^2].
+    Jw : float
+        Wheel inertia incl. reflected motor inertia [kg m^2].
+    D_theta : float
+        Viscous wheel friction [N m s/rad].
+    fc : tuple of 4 float
+        Coulomb friction torque per wheel [N m].
+    r : float
+        Wheel radius [m].
+    L, l : float
+        Half wheel base and half track [m].
+    w_eps : float
+        Speed scale of the smooth sign [rad/s].
+    model_variant : int
+        0 Newton-Euler, 1 eq. (10).
     """
 
     m: float = _default("m")
@@ -118,7 +150,14 @@ class RobotParams:
         return Friction.from_values(self.values(), self.w_eps)
 
     def values(self) -> dict[str, float]:
-        """The physical parameters by FMU variable name (``fc`` as ``fc1..fc4``)."""
+        """The physical parameters by FMU variable name (``fc`` as ``fc1..fc4``).
+
+        Returns
+        -------
+        dict of str to float
+            Every field under its FMU name, ``fc`` split into ``fc1..fc4`` and
+            ``model_variant`` as an int.
+        """
         out: dict[str, float] = {}
         for f in fields(self):
             value = getattr(self, f.name)
@@ -129,12 +168,29 @@ class RobotParams:
         return out
 
     def fmu_start_values(self) -> dict[str, float]:
-        """The parameters under the FMU's variable names (docs/design.md §3)."""
+        """The parameters under the FMU's variable names (docs/design.md §3).
+
+        Returns
+        -------
+        dict of str to float
+            The same as :meth:`values`.
+        """
         return self.values()
 
     def with_values(self, values: dict[str, float]) -> RobotParams:
-        """A copy with the FMU-named ``values`` replaced; names that are not physical
-        parameters here (``h_max``, start states, ...) are ignored."""
+        """A copy with the FMU-named ``values`` replaced.
+
+        Parameters
+        ----------
+        values : dict of str to float
+            New values by FMU variable name (``fc1..fc4`` for ``fc``); names that are not
+            physical parameters here (``h_max``, start states, ...) are ignored.
+
+        Returns
+        -------
+        RobotParams
+            The copy; parameters absent from ``values`` keep their value.
+        """
         fc = tuple(float(values.get(f"fc{i + 1}", self.fc[i])) for i in range(4))
         names = {f.name for f in fields(self)} - {"fc", "model_variant"}
         kwargs = {k: float(values[k]) for k in names if k in values}
@@ -144,7 +200,18 @@ class RobotParams:
 
     @classmethod
     def from_fmu_names(cls, values: dict[str, float]) -> RobotParams:
-        """Build from FMU variable names (defaults for the missing ones)."""
+        """Build from FMU variable names (defaults for the missing ones).
+
+        Parameters
+        ----------
+        values : dict of str to float
+            Values by FMU variable name, as for :meth:`with_values`.
+
+        Returns
+        -------
+        RobotParams
+            The defaults with ``values`` applied.
+        """
         return cls().with_values(values)
 
 
@@ -158,8 +225,14 @@ class Friction:
     model; the rest (:meth:`feedforward`) is what the controller compensates,
     ``tau = u + feedforward(w)`` (eq. 12).
 
-    D_theta: viscous coefficient [N m s/rad]; fc: (4,) or (4, N) Coulomb torques [N m];
-    w_eps: speed scale of the smooth sign [rad/s].
+    Attributes
+    ----------
+    D_theta : float or ndarray
+        Viscous coefficient [N m s/rad]; an array of shape (N,) for a batch.
+    fc : ndarray, shape (4,) or (4, N)
+        Coulomb torques [N m].
+    w_eps : float
+        Speed scale of the smooth sign [rad/s].
     """
 
     D_theta: float | np.ndarray
@@ -171,34 +244,99 @@ class Friction:
 
     @classmethod
     def from_values(cls, values: Mapping[str, float | np.ndarray], w_eps: float) -> Friction:
-        """The law from parameters by FMU name (``D_theta``, ``fc1..fc4``); each a number or
-        an array over a batch, ``fc`` then stacked to (4, N)."""
+        """The law from parameters by FMU name (``D_theta``, ``fc1..fc4``).
+
+        Parameters
+        ----------
+        values : mapping of str to float or ndarray
+            ``D_theta`` and ``fc1..fc4`` (other keys are ignored); each a number or an array
+            over a batch, ``fc`` then stacked to (4, N).
+        w_eps : float
+            Speed scale of the smooth sign [rad/s].
+
+        Returns
+        -------
+        Friction
+        """
         fc = np.array([values[name] for name in cls.FEEDFORWARD_PARAMETERS], dtype=float)
         return cls(values["D_theta"], fc, w_eps)
 
     def feedforward(self, w: np.ndarray) -> np.ndarray:
-        """The nonlinear (Coulomb) torque ``fc_i tanh(w_i / w_eps)`` [N m]."""
+        """The nonlinear (Coulomb) torque ``fc_i tanh(w_i / w_eps)`` [N m].
+
+        Parameters
+        ----------
+        w : ndarray, shape (4,) or (4, N)
+            Wheel speeds [rad/s], broadcasting against ``fc``.
+
+        Returns
+        -------
+        ndarray
+            Torque per wheel [N m], the broadcast shape of ``fc`` and ``w``.
+        """
         return self.fc * np.tanh(np.asarray(w) / self.w_eps)
 
     def torque(self, w: np.ndarray) -> np.ndarray:
-        """The whole friction torque of each wheel at speeds ``w`` [N m]."""
+        """The whole friction torque of each wheel at speeds ``w`` [N m].
+
+        Parameters
+        ----------
+        w : ndarray, shape (4,) or (4, N)
+            Wheel speeds [rad/s], broadcasting against ``fc``.
+
+        Returns
+        -------
+        ndarray
+            ``D_theta w + feedforward(w)`` per wheel [N m].
+        """
         return self.D_theta * np.asarray(w) + self.feedforward(w)
 
     def net(self, tau: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """Wheel torque left after friction, ``tau - D_theta w - feedforward(w)``."""
+        """Wheel torque left after friction, ``tau - D_theta w - feedforward(w)``.
+
+        Parameters
+        ----------
+        tau : ndarray, shape (4,) or (4, N)
+            Wheel torques [N m].
+        w : ndarray, shape (4,) or (4, N)
+            Wheel speeds [rad/s].
+
+        Returns
+        -------
+        ndarray
+            Net torque per wheel [N m].
+        """
         return tau - self.D_theta * w - self.feedforward(w)
 
     def slope_bound(self) -> float:
-        """Largest ``d torque / d w`` (at ``w = 0``): the stiffness of the friction."""
+        """Largest ``d torque / d w`` (at ``w = 0``): the stiffness of the friction.
+
+        Returns
+        -------
+        float
+            ``max(D_theta) + max(fc) / w_eps`` [N m s/rad] (the maxima over wheels and
+            batch).
+        """
         return float(np.max(self.D_theta) + np.max(self.fc) / self.w_eps)
 
     @staticmethod
     def feedforward_regressors(w: np.ndarray, w_eps: float) -> np.ndarray:
         """``d feedforward_i / d p_j`` for ``p`` in :attr:`FEEDFORWARD_PARAMETERS`.
 
-        w: (..., 4) wheel speeds. Returns (..., 4, 4): wheel i, parameter j (the torque is
-        linear in these parameters, so the regression of identification uses them as
-        columns).
+        The torque is linear in these parameters, so the regression of identification uses
+        them as columns.
+
+        Parameters
+        ----------
+        w : ndarray, shape (..., 4)
+            Wheel speeds [rad/s].
+        w_eps : float
+            Speed scale of the smooth sign [rad/s].
+
+        Returns
+        -------
+        ndarray, shape (..., 4, 4)
+            Wheel i, parameter j: ``tanh(w_i / w_eps)`` where ``i == j``, zero elsewhere.
         """
         s = np.tanh(np.asarray(w) / w_eps)
         return s[..., :, None] * np.eye(4)
@@ -216,6 +354,22 @@ class BodyDynamics:
     where ``m_c = m`` for Newton-Euler (the world-frame gyroscopic coefficient
     ``c = k / (m + k)``) and ``m_c = 0`` for the paper's eq. (10) (``c = 1``). Vectorized:
     ``u`` is (3, N) and the parameters broadcast over N.
+
+    Parameters
+    ----------
+    r : float
+        Wheel radius [m].
+    a : float
+        Lever arm ``a = L + l`` of eq. (2) [m].
+
+    Attributes
+    ----------
+    r, a : float
+        The parameters above.
+    f0_r : ndarray, shape (4, 3)
+        ``F0 / r``: ``w = F0 u / r``.
+    f0t_r : ndarray, shape (3, 4)
+        ``F0^T / r``: ``g = F0^T net / r``.
     """
 
     def __init__(self, r: float, a: float) -> None:
@@ -224,15 +378,43 @@ class BodyDynamics:
         self.f0t_r = self.f0_r.T.copy()              # g = F0^T net / r
 
     def wheel_speeds(self, u: np.ndarray) -> np.ndarray:
-        """``w = F0 u / r`` (4, N) for body velocities ``u`` (3, N)."""
+        """``w = F0 u / r`` (4, N) for body velocities ``u`` (3, N).
+
+        Parameters
+        ----------
+        u : ndarray, shape (3, N) or (3,)
+            Body-frame velocities ``[u_x, u_y, vphi]`` [m/s, m/s, rad/s].
+
+        Returns
+        -------
+        ndarray, shape (4, N) or (4,)
+            Wheel speeds [rad/s].
+        """
         return self.f0_r @ u
 
     def rates(self, u: np.ndarray, tau: np.ndarray, m_c: np.ndarray, inv_mt: np.ndarray,
               inv_jt: np.ndarray, friction: Friction) -> np.ndarray:
         """``udot`` (3, ...) for body velocities ``u`` (3, ...) and torques ``tau`` (4, ...).
 
-        m_c: the mass of the centripetal term (see the class docstring); inv_mt:
-        ``1 / (m + k)``; inv_jt: ``1 / (Jz + k a^2)``.
+        Parameters
+        ----------
+        u : ndarray, shape (3, ...)
+            Body-frame velocities ``[u_x, u_y, vphi]`` [m/s, m/s, rad/s].
+        tau : ndarray, shape (4, ...)
+            Wheel torques [N m].
+        m_c : float or ndarray
+            The mass of the centripetal term (see the class docstring) [kg].
+        inv_mt : float or ndarray
+            ``1 / (m + k)`` [1/kg].
+        inv_jt : float or ndarray
+            ``1 / (Jz + k a^2)`` [1/(kg m^2)].
+        friction : Friction
+            The wheel friction law.
+
+        Returns
+        -------
+        ndarray, shape (3, ...)
+            ``udot`` [m/s^2, m/s^2, rad/s^2].
         """
         g = self.f0t_r @ friction.net(tau, self.wheel_speeds(u))
         out = np.empty(np.shape(u))
@@ -244,14 +426,37 @@ class BodyDynamics:
 
     @staticmethod
     def inertia(p: RobotParams) -> tuple[float, float, float]:
-        """``(m_c, 1 / (m + k), 1 / (Jz + k a^2))`` of the class docstring for ``p``."""
+        """``(m_c, 1 / (m + k), 1 / (Jz + k a^2))`` of the class docstring for ``p``.
+
+        Parameters
+        ----------
+        p : RobotParams
+            The robot (``model_variant`` selects ``m_c``).
+
+        Returns
+        -------
+        tuple of float
+            ``m_c`` [kg], ``1 / (m + k)`` [1/kg] and ``1 / (Jz + k a^2)`` [1/(kg m^2)], the
+            arguments ``m_c, inv_mt, inv_jt`` of :meth:`rates`.
+        """
         k = 4.0 * p.Jw / p.r**2
         m_c = 0.0 if p.model_variant == 1 else p.m
         return m_c, 1.0 / (p.m + k), 1.0 / (p.Jz + k * p.a**2)
 
 
 def rotation(phi: float) -> np.ndarray:
-    """R(phi) of eq. (3): body frame to world frame, 3x3."""
+    """R(phi) of eq. (3): body frame to world frame, 3x3.
+
+    Parameters
+    ----------
+    phi : float
+        Heading [rad].
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        The rotation about z by ``phi`` (the yaw row and column are the identity's).
+    """
     c, s = np.cos(phi), np.sin(phi)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
@@ -260,6 +465,18 @@ def wheel_matrix(phi: float, a: float) -> np.ndarray:
     """F(phi) of eq. (11), 4x3: ``w = F(phi) v / r`` for the world velocity v.
 
     Equal to ``F0 R(phi)^T`` with ``F0 = [[1,-1,-a],[1,1,a],[1,1,-a],[1,-1,a]]``.
+
+    Parameters
+    ----------
+    phi : float
+        Heading [rad] (0 gives ``F0``).
+    a : float
+        Lever arm ``a = L + l`` [m].
+
+    Returns
+    -------
+    ndarray, shape (4, 3)
+        ``F(phi)``.
     """
     c, s = np.cos(phi), np.sin(phi)
     return np.array([
@@ -271,7 +488,20 @@ def wheel_matrix(phi: float, a: float) -> np.ndarray:
 
 
 def body_jacobian(r: float, a: float) -> np.ndarray:
-    """J_r of eq. (2), 3x4: body velocity from wheel speeds."""
+    """J_r of eq. (2), 3x4: body velocity from wheel speeds.
+
+    Parameters
+    ----------
+    r : float
+        Wheel radius [m].
+    a : float
+        Lever arm ``a = L + l`` [m].
+
+    Returns
+    -------
+    ndarray, shape (3, 4)
+        ``J_r``, with ``u = J_r w`` (the pseudo-inverse of ``F0 / r``).
+    """
     return (r / 4.0) * np.array([
         [1.0, 1.0, 1.0, 1.0],
         [-1.0, 1.0, 1.0, -1.0],
@@ -280,7 +510,18 @@ def body_jacobian(r: float, a: float) -> np.ndarray:
 
 
 def mass_matrix(p: RobotParams) -> np.ndarray:
-    """Mq = diag(m, m, Jz) + (Jw/r^2) F^T F (constant, DESIGN.md section 2)."""
+    """Mq = diag(m, m, Jz) + (Jw/r^2) F^T F (constant, docs/design.md §2).
+
+    Parameters
+    ----------
+    p : RobotParams
+        The robot.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        ``diag(m + k, m + k, Jz + k a^2)`` with ``k = 4 Jw / r^2`` [kg, kg, kg m^2].
+    """
     k = 4.0 * p.Jw / p.r**2
     return np.diag([p.m + k, p.m + k, p.Jz + k * p.a**2])
 
@@ -289,6 +530,16 @@ def gyro_coefficient(p: RobotParams) -> float:
     """Coefficient c of ``-c vphi [vy, -vx, 0]`` in vdot.
 
     Newton-Euler: ``(4Jw/r^2) / (m + 4Jw/r^2)``; the paper's eq. (10): 1.
+
+    Parameters
+    ----------
+    p : RobotParams
+        The robot (``model_variant`` selects the case).
+
+    Returns
+    -------
+    float
+        ``c`` (dimensionless).
     """
     if p.model_variant == 1:
         return 1.0
@@ -301,6 +552,22 @@ def velocity_derivative(phi: float, v: np.ndarray, tau: np.ndarray, p: RobotPara
 
     The body-frame rates of :class:`BodyDynamics` turned into the world frame:
     ``vdot = R(phi) (udot + vphi [-u_y, u_x, 0])`` with ``u = R(phi)^T v``.
+
+    Parameters
+    ----------
+    phi : float
+        Heading [rad].
+    v : ndarray, shape (3,)
+        Wheel-driven world velocity ``[vx, vy, vphi]`` [m/s, m/s, rad/s].
+    tau : ndarray, shape (4,)
+        Wheel torques [N m].
+    p : RobotParams
+        The robot.
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        ``vdot`` [m/s^2, m/s^2, rad/s^2].
     """
     rot = rotation(phi)
     u = rot.T @ np.asarray(v, dtype=float)
@@ -312,7 +579,24 @@ def velocity_derivative(phi: float, v: np.ndarray, tau: np.ndarray, p: RobotPara
 def state_derivative(
     state: np.ndarray, tau: np.ndarray, f_body: np.ndarray, p: RobotParams
 ) -> np.ndarray:
-    """Time derivative of the 10-element plant state for torques ``tau`` and disturbance f."""
+    """Time derivative of the 10-element plant state for torques ``tau`` and disturbance f.
+
+    Parameters
+    ----------
+    state : ndarray, shape (10,)
+        ``[x, y, phi, vx, vy, vphi, theta1..theta4]`` (module docstring).
+    tau : ndarray, shape (4,)
+        Wheel torques [N m].
+    f_body : ndarray, shape (3,)
+        Body-frame velocity disturbance ``[fx, fy, fw]`` (eq. 23-24) [m/s, m/s, rad/s].
+    p : RobotParams
+        The robot.
+
+    Returns
+    -------
+    ndarray, shape (10,)
+        ``[v + R(phi) f, vdot, w]`` with the wheel speeds ``w = F(phi) v / r``.
+    """
     phi = state[2]
     v = state[3:6]
     out = np.empty(N_STATES)
@@ -323,7 +607,20 @@ def state_derivative(
 
 
 def kinetic_energy(state: np.ndarray, p: RobotParams) -> float:
-    """Kinetic energy of body and wheels, ``0.5 v^T Mq v`` (eq. 4 with eq. 11)."""
+    """Kinetic energy of body and wheels, ``0.5 v^T Mq v`` (eq. 4 with eq. 11).
+
+    Parameters
+    ----------
+    state : ndarray, shape (10,)
+        Plant state; only the velocity ``v = state[3:6]`` is used.
+    p : RobotParams
+        The robot.
+
+    Returns
+    -------
+    float
+        Kinetic energy [J].
+    """
     v = np.asarray(state)[3:6]
     return 0.5 * float(v @ mass_matrix(p) @ v)
 
@@ -339,9 +636,32 @@ def simulate(
 ) -> np.ndarray:
     """Integrate the plant with inputs held constant on each interval (zero-order hold).
 
-    times: (N+1,) sample instants; tau: (N, 4) torques and f_body: (N, 3) disturbances held
-    on ``[times[k], times[k+1])``; state0: (10,). Returns the states at ``times``, (N+1, 10).
     The integrator (DOP853) restarts at every interval so the input steps are resolved.
+
+    Parameters
+    ----------
+    p : RobotParams
+        The robot.
+    times : ndarray, shape (N+1,)
+        Sample instants [s].
+    tau : ndarray, shape (N, 4)
+        Torques [N m] held on ``[times[k], times[k+1])``.
+    f_body : ndarray, shape (N, 3)
+        Body-frame disturbances ``[fx, fy, fw]`` held on ``[times[k], times[k+1])``.
+    state0 : ndarray, shape (10,)
+        State at ``times[0]``.
+    rtol, atol : float
+        Relative and absolute tolerances of ``scipy.integrate.solve_ivp``.
+
+    Returns
+    -------
+    ndarray, shape (N+1, 10)
+        The states at ``times``.
+
+    Raises
+    ------
+    RuntimeError
+        If the integration of an interval fails.
     """
     times = np.asarray(times, dtype=float)
     tau = np.asarray(tau, dtype=float)

@@ -34,7 +34,6 @@ from plant_fmu.reference import (
     mass_matrix,
     rotation,
     simulate,
-    state_derivative,
     wheel_matrix,
 )
 from scenarios import SCENARIO_DIR, load_scenario
@@ -196,18 +195,26 @@ def test_body_simulator_matches_reference():
     rng = np.random.default_rng(5)
     p = TRUE
     sim = BodySimulator(p)
-    for _ in range(3):
-        phi, v = rng.normal(), rng.normal(size=3) * [0.5, 0.5, 1.0]
-        tau = rng.uniform(-1.5, 1.5, 4)
-        y = np.zeros((6, 1))
-        u = rotation(phi).T @ v
-        y[0:3, 0] = u
-        prm = sim.params(default_values(p)[None])
-        dy = sim._rates(y, tau[:, None], prm)[:, 0]
-        ref = state_derivative(np.r_[0.0, 0.0, phi, v, np.zeros(4)], tau, np.zeros(3), p)
-        vdot = ref[3:6]
-        udot = rotation(phi).T @ vdot - np.array([-v[2] * u[1], v[2] * u[0], 0.0])
-        assert np.allclose(dy[0:3], udot, rtol=1e-12, atol=1e-12)
+    for variant in (0, 1):
+        q = replace(p, model_variant=variant)
+        for _ in range(3):
+            phi, v = rng.normal(), rng.normal(size=3) * [0.5, 0.5, 1.0]
+            tau = rng.uniform(-1.5, 1.5, 4)
+            y = np.zeros((6, 1))
+            u = rotation(phi).T @ v
+            y[0:3, 0] = u
+            prm = BodySimulator(q).params(default_values(q)[None])
+            dy = BodySimulator(q)._rates(y, tau[:, None], prm)[:, 0]
+            # the world-frame form of docs/design.md §2.2, written out here
+            F = wheel_matrix(phi, q.a)
+            w = F @ v / q.r
+            net = tau - q.D_theta * w - np.asarray(q.fc) * np.tanh(w / q.w_eps)
+            k = 4.0 * q.Jw / q.r**2
+            c = 1.0 if variant == 1 else k / (q.m + k)
+            vdot = (F.T @ net / q.r) / np.diag(mass_matrix(q)) \
+                - c * v[2] * np.array([v[1], -v[0], 0.0])
+            udot = rotation(phi).T @ vdot - np.array([-v[2] * u[1], v[2] * u[0], 0.0])
+            assert np.allclose(dy[0:3], udot, rtol=1e-12, atol=1e-12), variant
     times = np.arange(101) * 0.01
     tau = rng.uniform(-1, 1, (100, 4))
     ref = simulate(p, times, tau, np.zeros((100, 3)), np.r_[0, 0, 0.3, 0.2, -0.1, 0.5,
