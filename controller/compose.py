@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller.continuation import CONTINUATIONS, Continuation, Hold
 from controller.mpc import MPC
 from controller.names import OPEN_LOOP, parse_controller
 from controller.observers import DisturbanceObserver, ObserverDiverged, build_observer
@@ -74,6 +75,8 @@ class TrackingController:
         Communication step T [s].
     torque_limit : float
         ``|tau_i|`` bound [N m]; the torques are clipped to it.
+    continuation : Continuation, optional
+        The law after the stored sequence until ``trigger.max_interval`` (default: hold).
     """
 
     def __init__(
@@ -86,6 +89,7 @@ class TrackingController:
         reference: Callable[[float], np.ndarray],
         step: float,
         torque_limit: float,
+        continuation: Continuation | None = None,
     ) -> None:
         self.name = name
         self.params = params
@@ -97,6 +101,7 @@ class TrackingController:
         self.step_size = step
         self.torque_limit = torque_limit
         self.horizon = mpc.settings.horizon
+        self.continuation = continuation if continuation is not None else Hold(mpc)
         self.qp_failures = 0
         self.observer_failures = 0
         self._sequence: np.ndarray | None = None
@@ -163,12 +168,18 @@ class TrackingController:
             if solution.ok:
                 self._sequence, self._predicted = solution.u, solution.x_pred
                 self._sequence_start = k
+                if self.trigger.max_interval > self.horizon:
+                    longer = self.reference(
+                        t + self.step_size * np.arange(1, self.trigger.max_interval + 1))
+                    self._predicted = self.continuation.begin(solution, longer)
             else:
                 result.qp_failed = True
                 self.qp_failures += 1
         index = k - self._sequence_start
         if self._sequence is not None and index < len(self._sequence):
             u = self._sequence[index]
+        elif self._sequence is not None and index < self.trigger.max_interval:
+            u = self.continuation.input(index, x, self._u_prev)
         else:
             u = self._u_prev  # nothing stored is left: hold
         self._u_prev = u
@@ -226,5 +237,7 @@ def build_controller(name: str, scenario, params: RobotParams):
     trigger = build_trigger(trigger_name, c.horizon, scenario.trigger)
     observer = None if observer_name is None else build_observer(
         observer_name, params, scenario.observer, scenario.sensors.pose_noise)
-    return TrackingController(name, params, MPC(params, c, step), trigger, observer,
-                              scenario.reference.state, step, c.torque_limit)
+    mpc = MPC(params, c, step)
+    continuation = CONTINUATIONS[scenario.trigger.continuation](mpc)
+    return TrackingController(name, params, mpc, trigger, observer, scenario.reference.state,
+                              step, c.torque_limit, continuation)

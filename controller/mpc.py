@@ -57,7 +57,8 @@ class MPCSolution:
     ``problem.solve`` [ms] (0.0 when the solver was not called, e.g. invalid input);
     u: (Np, 4) optimal inputs ``u*(t_k + j | t_k)``, j = 0..Np-1 (``tau = u + Fc_hat``);
     x_pred: (Np + 1, 6) predicted states, ``x_pred[0] = x(t_k)``; cost: optimal value of (17);
-    max_slack: largest slack of the soft velocity bounds (0 when they hold).
+    max_slack: largest slack of the soft velocity bounds (0 when they hold); G, H, d: the
+    model of this solve, ``x_{j+1} = G x_j + H u_j + d`` (eq. 15), for a continuation law.
     """
 
     ok: bool
@@ -67,6 +68,9 @@ class MPCSolution:
     x_pred: np.ndarray | None
     cost: float | None = None
     max_slack: float | None = None
+    G: np.ndarray | None = None
+    H: np.ndarray | None = None
+    d: np.ndarray | None = None
 
 
 class MPC:
@@ -252,10 +256,7 @@ class MPC:
         self._G.value = G
         self._H.value = H
         self._x0.value = x0
-        ref = reference.T.copy()
-        if s.shift_velocity_reference:
-            ref[3:6, :] -= (d[0:3] / self.step)[:, None]
-        self._ref.value = ref
+        self._ref.value = self.tracked_reference(reference, d).T
         self._u_prev.value = u_prev[:, None]
         self._d.value = np.tile(d[:, None], (1, s.horizon))
 
@@ -283,4 +284,26 @@ class MPC:
             x_pred=np.array(x_pred.T),
             cost=float(self.problem.value),
             max_slack=float(np.max(slack)) if slack is not None else None,
+            G=G, H=H, d=d,
         )
+
+    def tracked_reference(self, reference: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """The reference the QP tracks: with ``shift_velocity_reference``, the wheel-driven
+        velocity that produces the reference pose rate, ``v_ref - R(phi0) f_hat``.
+
+        Parameters
+        ----------
+        reference : numpy.ndarray
+            (N, 6) reference states ``r(t_k + j)``.
+        d : numpy.ndarray
+            (6,) disturbance offset of the solve (:func:`controller.model.disturbance_offset`).
+
+        Returns
+        -------
+        numpy.ndarray
+            (N, 6), a new array.
+        """
+        ref = np.array(reference, dtype=float)
+        if self.settings.shift_velocity_reference:
+            ref[:, 3:6] -= d[0:3] / self.step
+        return ref

@@ -6,7 +6,9 @@ stored sequence ``u*(s | t_k)``; the sequence holds ``Np`` (``horizon``) inputs,
 event condition says a policy fires
 
 * on its first call (nothing has been solved yet), and
-* whenever ``k - t_k >= Np`` (eq. 22: the stored sequence has run out).
+* whenever ``k - t_k >= max_interval`` (eq. 22 with ``max_interval = Np``, the default: the
+  stored sequence has run out; a longer ``max_interval`` lets a continuation law of
+  :mod:`controller.continuation` carry the interval on, docs/design.md §4.6).
 
 Inputs of :meth:`TriggerPolicy.decide`:
 
@@ -31,7 +33,8 @@ from typing import Annotated, Any, ClassVar, Literal
 import numpy as np
 from pydantic import Field, PlainSerializer, PlainValidator
 
-from controller.settings import NonNegative, Settings, registry_section
+from controller.continuation import CONTINUATIONS
+from controller.settings import NonNegative, PositiveInt, Settings, registry_section
 
 __all__ = [
     "TRIGGERS",
@@ -83,11 +86,13 @@ class TriggerPolicy(ABC):
         """The policy's own thresholds (none for this one); ``[trigger.NAME]``."""
 
     def __init__(self, horizon: int, norm: float = 2.0, components: str = "pose",
-                 **thresholds: float) -> None:
+                 max_interval: int | None = None, **thresholds: float) -> None:
         """horizon: Np (the scenario's ``controller.horizon``, validated there); norm: p,
-        1, 2 or inf; components: "pose" or "full"; thresholds: the fields of
-        :class:`Settings`, validated by it."""
+        1, 2 or inf; components: "pose" or "full"; max_interval: the longest interval
+        [steps] (None: the horizon); thresholds: the fields of :class:`Settings`, validated
+        by it."""
         self.horizon = int(horizon)
+        self.max_interval = self.horizon if max_interval is None else int(max_interval)
         self.norm = _norm(norm)
         self.components = components
         #: the validated thresholds (:class:`Settings` of the subclass)
@@ -102,7 +107,8 @@ class TriggerPolicy(ABC):
         """The policy for the scenario's ``[trigger]`` section (its own subsection and the
         shared norm and components)."""
         own = getattr(section, cls.name, cls.Settings())
-        return cls(horizon, norm=section.norm, components=section.states, **own.model_dump())
+        return cls(horizon, norm=section.norm, components=section.states,
+                   max_interval=section.max_interval, **own.model_dump())
 
     def reset(self) -> None:
         """Forget all history: the next call is a first call again."""
@@ -153,8 +159,9 @@ class TriggerPolicy(ABC):
         self._last_k = k
         if self.last_solve is None:
             fire, reason = True, "initial"
-        elif k - self.last_solve >= self.horizon:
-            fire, reason = True, "horizon"
+        elif k - self.last_solve >= self.max_interval:
+            fire = True
+            reason = "horizon" if self.max_interval == self.horizon else "max_interval"
         else:
             fire = self._event(k, error, prediction_error)
             reason = "event" if fire else None
@@ -202,8 +209,8 @@ class ETMPCTrigger(TriggerPolicy):
         epsilon: NonNegative = Field(0.01, description="||x - x*||_p > epsilon fires [m, rad]")
 
     def __init__(self, horizon: int, epsilon: float, norm: float = 2.0,
-                 components: str = "pose") -> None:
-        super().__init__(horizon, norm, components, epsilon=epsilon)
+                 components: str = "pose", max_interval: int | None = None) -> None:
+        super().__init__(horizon, norm, components, max_interval, epsilon=epsilon)
         self.epsilon = self.settings.epsilon
 
     def _event(self, k: int, error: np.ndarray, prediction_error: np.ndarray | None) -> bool:
@@ -242,9 +249,10 @@ class HybridTrigger(TriggerPolicy):
             False, description="the literal reading of eq. (20b): F only from t_k + 2T")
 
     def __init__(self, horizon: int, epsilon: float, sigma: float, norm: float = 2.0,
-                 components: str = "pose", f_from_second_step: bool = False) -> None:
-        super().__init__(horizon, norm, components, epsilon=epsilon, sigma=sigma,
-                         f_from_second_step=f_from_second_step)
+                 components: str = "pose", f_from_second_step: bool = False,
+                 max_interval: int | None = None) -> None:
+        super().__init__(horizon, norm, components, max_interval, epsilon=epsilon,
+                         sigma=sigma, f_from_second_step=f_from_second_step)
         self.epsilon = self.settings.epsilon
         self.sigma = self.settings.sigma
         self.f_from_second_step = self.settings.f_from_second_step
@@ -287,6 +295,11 @@ class _SharedTriggerSettings(Settings):
     norm: Norm = Field(2.0, description='norm p of the conditions: 1, 2 or "inf"')
     states: Literal["pose", "full"] = Field(
         "pose", description="what the norm sees: the pose or the full state")
+    max_interval: PositiveInt | None = Field(
+        None, description="longest interval between solves [steps], >= the horizon; "
+        "none: the horizon (eq. 22)")
+    continuation: Literal[tuple(CONTINUATIONS)] = Field(
+        "hold", description="law after the stored sequence (docs/design.md §4.6)")
 
 
 TriggerSettings = registry_section("TriggerSettings", TRIGGERS, _SharedTriggerSettings,

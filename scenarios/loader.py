@@ -377,6 +377,12 @@ def _check(sc: Scenario, label: str, origins: Mapping[str, str]) -> None:
             f"simulation.duration = {sim.duration:g} s into a whole number of steps, "
             f"got {sim.step!r} ({ratio:.6g} steps)"
         )
+    longest, horizon = sc.trigger.max_interval, sc.controller.horizon
+    if longest is not None and longest < horizon:
+        raise ScenarioError(
+            f"{_where(label, 'trigger.max_interval', origins)}: expected an interval of at "
+            f"least controller.horizon = {horizon} steps (shorter intervals are the trigger's "
+            f"to decide), got {longest}")
     grid = np.linspace(0.0, sim.duration, min(steps, _CHECK_SAMPLES) + 1)
     checks = [("reference", k, False) for k in ("x", "y", "phi")]
     checks += [("reference", k, True) for k in ("x", "y", "phi")]
