@@ -22,7 +22,7 @@ def main() -> None:
     log = run_scenario(scenario, "hetmpc", progress=False).log
     times = log["time"].to_numpy()
     truth = log[list(COMPONENTS)].to_numpy()
-    params = scenario.plant.robot()
+    params = scenario.controller_model()
     print(f"{'K1 K2 [1/s]':>12}" + "".join(f"{c + ' RMSE':>12}" for c in COMPONENTS))
     for rate in (0.5, 1.0, 2.0, 5.0, 10.0, 25.0):
         sc = scenario.with_overrides(**{"observer.smo.k1": 5.0, "observer.smo.k2": rate / 5.0,

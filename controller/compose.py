@@ -9,6 +9,7 @@ the controller's own friction model (eq. 12: ``u = tau - Fc``).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -104,6 +105,8 @@ class TrackingController:
         self.continuation = continuation if continuation is not None else Hold(mpc)
         self.qp_failures = 0
         self.observer_failures = 0
+        #: CPU time [s] spent in MPC solves and in observer updates since :meth:`reset`
+        self.solve_cpu_s = self.observer_cpu_s = 0.0
         self._sequence: np.ndarray | None = None
         self._predicted: np.ndarray | None = None
         self._sequence_start = 0
@@ -119,10 +122,12 @@ class TrackingController:
         self._u_prev = np.zeros(4)
         self._f_hat = np.zeros(3)
         self.qp_failures = self.observer_failures = 0
+        self.solve_cpu_s = self.observer_cpu_s = 0.0
 
     def _update_observer(self, k: int, measurement: Measurement) -> None:
         if self.observer is None or k == 0:
             return
+        c0 = time.process_time()
         try:
             self._f_hat = self.observer.update(
                 measurement.pose, measurement.wheel_speed_avg, self.step_size
@@ -132,6 +137,8 @@ class TrackingController:
             self.observer_failures += 1
             self.observer.reset(measurement.pose)
             self._f_hat = np.zeros(3)
+        finally:
+            self.observer_cpu_s += time.process_time() - c0
 
     def step(self, k: int, measurement: Measurement) -> StepResult:
         """One step of Algorithm 1 at sample k (time k T), docs/design.md §4.5.
@@ -163,7 +170,9 @@ class TrackingController:
         if self.trigger.decide(k, error, prediction_error):
             result.triggered = True
             future = self.reference(t + self.step_size * np.arange(1, self.horizon + 1))
+            c0 = time.process_time()
             solution = self.mpc.solve(x, future, self._u_prev, self._f_hat)
+            self.solve_cpu_s += time.process_time() - c0
             result.solve_ms = solution.solve_ms
             if solution.ok:
                 self._sequence, self._predicted = solution.u, solution.x_pred
@@ -199,6 +208,7 @@ class OpenLoopController:
         self.torque_limit = torque_limit
         self.qp_failures = 0
         self.observer_failures = 0
+        self.solve_cpu_s = self.observer_cpu_s = 0.0
 
     def reset(self, measurement: Measurement) -> None:
         """Nothing to reset."""

@@ -24,8 +24,9 @@ def compute_metrics(log: pd.DataFrame, step: float) -> dict:
     Returns
     -------
     dict
-        ``steps``, ``triggers``, ``iae`` and ``ise`` (``{x, y, phi}``) and ``mpc_solve_ms``
-        (``median``, ``p95``, ``max``; None without solves).
+        ``steps``, ``triggers``, ``iae`` and ``ise`` (``{x, y, phi}``), ``mpc_solve_ms``
+        (``median``, ``p95``, ``max``; None without solves) and the shortest and mean
+        interval between solves [steps] (None with fewer than two solves).
     """
     iae, ise = {}, {}
     for axis in AXES:
@@ -33,6 +34,8 @@ def compute_metrics(log: pd.DataFrame, step: float) -> dict:
         iae[axis] = float(np.sum(np.abs(e)) * step)
         ise[axis] = float(np.sum(e**2) * step)
     solve = log["solve_ms"].dropna().to_numpy()
+    fired = np.flatnonzero(log["triggered"].to_numpy() == 1)
+    intervals = np.diff(fired)
     stats = ({"median": float(np.median(solve)), "p95": float(np.percentile(solve, 95)),
               "max": float(solve.max())} if solve.size else
              {"median": None, "p95": None, "max": None})
@@ -42,4 +45,6 @@ def compute_metrics(log: pd.DataFrame, step: float) -> dict:
         "iae": iae,
         "ise": ise,
         "mpc_solve_ms": stats,
+        "min_interval_steps": int(intervals.min()) if intervals.size else None,
+        "mean_interval_steps": float(intervals.mean()) if intervals.size else None,
     }

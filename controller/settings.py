@@ -109,6 +109,9 @@ class MPCSettings(Settings):
         "zoh", description="euler (eq. 16) or exact zero-order hold")
     solver: str = Field("CLARABEL", description="QP solver name, as CVXPY knows it")
     warm_start: bool = Field(True, description="let CVXPY reuse the cached solver")
+    delay_steps: NonNegativeInt = Field(
+        0, description="computation delay: the torques act this many steps after the "
+        "measurement they were computed from (the master applies them)")
     shift_velocity_reference: bool = Field(
         True, description="track v_ref - R(phi) f_hat with a disturbance estimate")
 

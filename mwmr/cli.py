@@ -42,7 +42,7 @@ def _params(args: argparse.Namespace, scenario):
 
     true = scenario.plant.robot()
     if not args.params:
-        return true
+        return scenario.controller_model()
     geometry = {k: v for k, v in true.values().items() if k not in IDENTIFIED}
     return load_params(Path(args.params), RobotParams().with_values(geometry))
 

@@ -193,7 +193,7 @@ def estimator_study(scenario, out_dir: Path, progress: bool = True, quick: bool 
 
         raise RunError("; ".join(failed))
     shared, closed = results[:len(cases)], results[len(cases):]
-    params = scenario.plant.robot()
+    params = scenario.controller_model()
     open_rows, closed_rows = [], []
     for c, res in zip(cases, shared, strict=True):
         log = res["log"]

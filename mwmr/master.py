@@ -104,7 +104,8 @@ def run_scenario(
     out_dir : Path, optional
         Where ``log.csv`` and ``metrics.json`` go; None: a temporary folder, removed.
     params : RobotParams, optional
-        The controller's model of the robot; default the plant's true parameters.
+        The controller's model of the robot; default the scenario's (the plant's
+        parameters with those of its ``[model]`` section).
     progress : bool
         Show a progress bar on long runs.
     fmu : Path, optional
@@ -123,7 +124,7 @@ def run_scenario(
     sim = scenario.simulation
     steps = int(round(sim.duration / sim.step))
     plant_values = scenario.plant.fmu_start_values()
-    params = params or scenario.plant.robot()
+    params = params or scenario.controller_model()
     ctrl = build_controller(controller, scenario, params)
     sensors = Sensors(scenario.sensors.pose_noise, scenario.sensors.encoder_counts, sim.step,
                       sim.seed)
@@ -138,6 +139,8 @@ def run_scenario(
     disturbance = scenario.disturbance.evaluate(times)
     pose_ref = scenario.reference.evaluate(times)
     cpu = 0.0
+    delay = scenario.controller.delay_steps
+    pending = [np.zeros(4)] * delay  # torques computed, not yet applied (computation delay)
     wall0 = time.perf_counter()
     failure = None
     # The controller's matrices are 6 x 6: BLAS threads only add synchronization
@@ -156,15 +159,17 @@ def run_scenario(
                     ctrl.reset(meas)
                 res = ctrl.step(k, meas)
                 cpu += time.process_time() - c0
+                pending.append(res.tau)
+                tau = pending.pop(0)
                 writer.writerow([
-                    f"{times[k]:.10g}", *meas.pose, *outputs[3:6], *pose_ref[k], *res.tau,
+                    f"{times[k]:.10g}", *meas.pose, *outputs[3:6], *pose_ref[k], *tau,
                     *meas.wheel_speed, *meas.theta, *disturbance[k], *res.f_hat,
                     int(res.triggered), int(res.qp_failed),
                     "" if res.solve_ms is None else f"{res.solve_ms:.4f}", *outputs[0:3],
                 ])
                 fh.flush()  # one row per step on disk: an interrupted run stays readable
                 try:
-                    plant.step([*res.tau, *disturbance[k]], times[k], sim.step)
+                    plant.step([*tau, *disturbance[k]], times[k], sim.step)
                 except PlantError as exc:
                     failure = f"FMU error at t = {times[k]:g} s: {exc}"
                     break
@@ -180,6 +185,8 @@ def run_scenario(
         qp_failures=ctrl.qp_failures,
         observer_failures=ctrl.observer_failures,
         controller_cpu_s=cpu,
+        solve_cpu_s=ctrl.solve_cpu_s,
+        observer_cpu_s=ctrl.observer_cpu_s,
         wall_s=time.perf_counter() - wall0,
     )
     if keep:

@@ -1,7 +1,8 @@
 """Parameter files for the controller's model (written by ``mwmr identify``).
 
 A parameter file is TOML with top-level keys among the identified parameters of the
-parameter table (``m Jz Jw D_theta fc1..fc4``); each is checked against the table's bound.
+parameter table (``m Jz Jw D_theta fc1..fc4``): the keys of a scenario's ``[model]``
+section, checked by the same model.
 """
 
 from __future__ import annotations
@@ -9,20 +10,10 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
-from pydantic import Field, ValidationError, create_model
+from pydantic import ValidationError
 
-from controller.settings import NonNegative, Positive, Settings
-from plant_fmu.reference import IDENTIFIED, PARAMETER, RobotParams
-from scenarios.loader import expected_text, show_value
-
-_BOUNDS = {"positive": Positive, "nonnegative": NonNegative}
-
-ParameterFile = create_model(
-    "ParameterFile", __base__=Settings,
-    **{n: (_BOUNDS[PARAMETER[n].bound] | None, Field(None, description=PARAMETER[n].description))
-       for n in IDENTIFIED},
-)
-"""The keys a parameter file may hold, each optional."""
+from plant_fmu.reference import IDENTIFIED, RobotParams
+from scenarios.loader import ModelSettings, expected_text, show_value
 
 
 class ParamsError(ValueError):
@@ -62,7 +53,7 @@ def load_params(path: Path, base: RobotParams) -> RobotParams:
     except (tomllib.TOMLDecodeError, RecursionError) as exc:
         raise ParamsError(f"{path}: not valid TOML: {exc}") from None
     try:
-        values = ParameterFile.model_validate(data).model_dump(exclude_none=True)
+        values = ModelSettings.model_validate(data).model_dump(exclude_none=True)
     except ValidationError as exc:
         error = exc.errors()[0]
         key = ".".join(str(p) for p in error["loc"])

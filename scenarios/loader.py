@@ -43,7 +43,7 @@ from controller.settings import (
     Vector,
 )
 from controller.triggers import TriggerSettings
-from plant_fmu.reference import PARAMETERS, Parameter, RobotParams
+from plant_fmu.reference import IDENTIFIED, PARAMETER, PARAMETERS, Parameter, RobotParams
 
 from .expressions import Expression, ExpressionError, parse_expression
 
@@ -135,6 +135,26 @@ PlantSettings = create_model(
 )
 
 
+class _ModelBase(Settings):
+    """``[model]``: the controller's model of the robot where it differs from the plant.
+
+    Each key is optional; a missing key takes the plant's value (the controller knows the
+    plant), so ``[model]`` with the parameter-table defaults gives the nominal robot.
+    """
+
+    def robot(self, plant: RobotParams) -> RobotParams:
+        """``plant`` with the values given here."""
+        return plant.with_values(self.model_dump(exclude_none=True))
+
+
+ModelSettings = create_model(
+    "ModelSettings", __base__=_ModelBase,
+    **{n: (_BOUND_TYPES[PARAMETER[n].bound] | None,
+           Field(None, description=f"{PARAMETER[n].description} [{PARAMETER[n].unit}]"))
+       for n in IDENTIFIED},
+)
+
+
 class ReferenceSettings(Settings):
     """``[reference]``: reference pose ``x(t), y(t), phi(t)`` (m, m, rad), e.g. eq. (34)."""
 
@@ -204,6 +224,7 @@ class Scenario(Settings):
 
     simulation: SimulationSettings = Field(default_factory=SimulationSettings)
     plant: PlantSettings = Field(default_factory=PlantSettings)
+    model: ModelSettings = Field(default_factory=ModelSettings)
     reference: ReferenceSettings
     disturbance: DisturbanceSettings = Field(default_factory=DisturbanceSettings)
     excitation: ExcitationSettings = Field(default_factory=ExcitationSettings)
@@ -212,6 +233,10 @@ class Scenario(Settings):
     observer: ObserverSettings = Field(default_factory=ObserverSettings)
     sensors: SensorsSettings = Field(default_factory=SensorsSettings)
     source: str | None = None
+
+    def controller_model(self) -> RobotParams:
+        """The controller's model of the robot: the plant's parameters with ``[model]``'s."""
+        return self.model.robot(self.plant.robot())
 
     @property
     def name(self) -> str:

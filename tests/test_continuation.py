@@ -117,3 +117,42 @@ def test_bad_continuation_settings_exit_2(tmp_path, capsys, setting, fragment):
     err = capsys.readouterr().err
     assert code == 2 and setting.split("=")[0] in err and fragment in err
     assert err.count("\n") == 1
+
+
+# ------------------------------------------------------------------ conditions and costs
+
+
+def test_realistic_scenario_controller_model_is_not_the_plant():
+    sc = load_scenario("lemniscate_realistic")
+    nominal = RobotParams()
+    assert sc.controller_model() == nominal  # same geometry, nominal physics
+    assert sc.controller_model().m == nominal.m and sc.plant.m == pytest.approx(1.1 * nominal.m)
+    assert sc.plant.Jz == pytest.approx(0.9 * nominal.Jz)
+    assert sc.plant.robot().fc == pytest.approx(tuple(1.5 * f for f in nominal.fc))
+    assert sc.sensors.pose_noise == (0.001, 0.001, 0.002) and sc.sensors.encoder_counts == 4096
+    # without [model] the controller knows the plant
+    assert load_scenario("lemniscate").controller_model() == load_scenario(
+        "lemniscate").plant.robot()
+
+
+def test_computation_delay_applies_the_torques_a_step_later():
+    sc = load_scenario("excitation", ["simulation.duration=2"])
+    now = run_scenario(sc, "open-loop", progress=False).log
+    later = run_scenario(sc.with_overrides(**{"controller.delay_steps": 2}), "open-loop",
+                         progress=False).log
+    taus = [f"tau{i}" for i in range(1, 5)]
+    np.testing.assert_array_equal(later[taus].to_numpy()[:2], 0.0)
+    np.testing.assert_array_equal(later[taus].to_numpy()[2:], now[taus].to_numpy()[:-2])
+    assert not np.allclose(later["theta1"], now["theta1"])  # the plant felt the delay
+
+
+def test_metrics_report_costs_and_intervals():
+    result = short("smo-hetmpc", "trigger.max_interval=12", "trigger.continuation='terminal-lqr'")
+    m, log = result.metrics, result.log
+    fired = np.flatnonzero(log["triggered"].to_numpy())
+    gaps = np.diff(fired)
+    assert m["min_interval_steps"] == gaps.min() >= 1
+    assert m["mean_interval_steps"] == pytest.approx(gaps.mean())
+    assert gaps.max() <= 12 and gaps.max() > 5  # intervals past the horizon happen
+    assert 0 < m["solve_cpu_s"] < m["controller_cpu_s"]
+    assert 0 < m["observer_cpu_s"] < m["controller_cpu_s"]
