@@ -117,6 +117,28 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_pareto(args: argparse.Namespace) -> int:
+    from mwmr.pareto import default_variants, pareto, parse_variant
+
+    if args.points < 1:
+        raise BadInput(f"--points must be >= 1, got {args.points}")
+    if args.workers is not None and args.workers < 1:
+        raise BadInput(f"--workers must be >= 1, got {args.workers}")
+    labels = args.controllers or default_variants()
+    for label in labels:
+        try:
+            parse_variant(label)
+        except ValueError as exc:
+            raise BadInput(f"--controllers: {exc}") from None
+    if any(h < 1 for h in args.horizons or []):
+        raise BadInput(f"--horizons: expected integers >= 1, got {args.horizons}")
+    scenario = _scenario(args)
+    pareto(scenario, Path(args.out), labels=labels, points=args.points,
+           horizons=args.horizons, iae_targets=args.iae_targets, workers=args.workers,
+           scheduler=args.scheduler, progress=not args.quiet)
+    return 0
+
+
 def cmd_identify(args: argparse.Namespace) -> int:
     from identification.identify import format_table, identify
     from mwmr.identify import write_results
@@ -218,6 +240,24 @@ def build_parser() -> argparse.ArgumentParser:
     workers_arg(p)
     p.add_argument("--scheduler", help="address of an existing Dask scheduler")
     p.set_defaults(func=cmd_montecarlo)
+
+    p = sub.add_parser("pareto", help="solves against tracking per controller, over its "
+                       "thresholds: pareto.csv, summary.json (fronts), pareto.png")
+    scenario_args(p)
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--controllers", nargs="+", metavar="NAME",
+                   help="controller names, NAME+lqr for the terminal-LQR continuation past "
+                   "the horizon (default: the paper's six and their +lqr variants)")
+    p.add_argument("--points", type=int, default=3,
+                   help="values per swept setting (default 3)")
+    p.add_argument("--horizons", type=int, nargs="+", metavar="NP",
+                   help="controller.horizon values, an extra axis (default: the scenario's)")
+    p.add_argument("--iae-targets", type=float, nargs="+", metavar="IAE",
+                   default=[0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 20.0, 30.0],
+                   help="targets of IAE x + IAE y for fewest_triggers_at")
+    workers_arg(p)
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    p.set_defaults(func=cmd_pareto)
 
     p = sub.add_parser("identify", help="fit m, Jz, Jw, D_theta, fc1..fc4 from a log")
     p.add_argument("log", help="CSV log with time tau1..tau4 theta1..theta4 x y phi")

@@ -269,6 +269,38 @@ def montecarlo(rows: pd.DataFrame) -> Figure:
     return fig
 
 
+def pareto(rows: pd.DataFrame, fronts: dict[str, pd.DataFrame]) -> Figure:
+    """Triggers against ``iae_x + iae_y`` of every run (dots) and each controller's front.
+
+    Parameters
+    ----------
+    rows : pandas.DataFrame
+        The successful runs of ``mwmr pareto`` (``controller``, ``triggers``, ``iae_x``,
+        ``iae_y``).
+    fronts : dict of str to pandas.DataFrame
+        Controller -> its non-dominated rows (with an ``iae`` column), sorted by triggers.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig = Figure(figsize=(8, 5.5))
+    ax = fig.subplots()
+    for i, (label, f) in enumerate(fronts.items()):
+        color = f"C{i % 10}"
+        mine = rows[rows["controller"] == label]
+        ax.plot(mine["triggers"], mine["iae_x"] + mine["iae_y"], ".", color=color, alpha=0.3,
+                ms=4)
+        ax.plot(f["triggers"], f["iae"], "-o", color=color, ms=4, lw=1.2,
+                label=f"{label} ({len(f)})")
+    ax.set(xscale="log", yscale="log", xlabel="MPC solves (triggers)",
+           ylabel="IAE x + IAE y [m s]", title="Solves against tracking: fronts per controller")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    return fig
+
+
 def validation(result: ValidationResult) -> Figure:
     """Identification: measured against simulated channels of a free run, one panel each.
 
