@@ -92,15 +92,20 @@ class Continuation(ABC):
         """``T = blockdiag(R(delta), R(delta))`` (6x6), ``delta = phi - phi_k``."""
         assert self._solution is not None and self._solution.x_pred is not None
         r = rotation(phi - self._solution.x_pred[0, 2])
-        return np.block([[r, np.zeros((3, 3))], [np.zeros((3, 3)), r]])
+        out = np.zeros((6, 6))
+        out[0:3, 0:3] = out[3:6, 3:6] = r
+        return out
 
-    def tracked(self, j: int, phi: float) -> np.ndarray:
-        """The reference the QP would track at ``t_k + j`` (1 <= j <= M) at heading ``phi``:
-        its velocity shifted by ``R(phi) f_hat`` (:meth:`controller.mpc.MPC.tracked_reference`
-        with the solve's ``d`` turned to ``phi``)."""
+    def tracked(self, j: int, phi: float, rows: int = 1) -> np.ndarray:
+        """The reference the QP would track at ``t_k + j ..`` (``rows`` rows, 1 <= j <= M, the
+        last row repeated past M) at heading ``phi``: its velocity shifted by ``R(phi) f_hat``
+        (:meth:`controller.mpc.MPC.tracked_reference` with the solve's ``d`` turned to
+        ``phi``). One row: shape (6,); more: (rows, 6)."""
         assert self._ref is not None and self._solution is not None
-        row = self._ref[min(j, len(self._ref)) - 1][None]
-        return self.mpc.tracked_reference(row, self.turn(phi) @ self._solution.d)[0]
+        last = len(self._ref) - 1
+        picked = self._ref[[min(j - 1 + i, last) for i in range(rows)]]
+        out = self.mpc.tracked_reference(picked, self.turn(phi) @ self._solution.d)
+        return out[0] if rows == 1 else out
 
     def input(self, j: int, x: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
         """The input at step ``t_k + j`` (j >= Np) for the measured state ``x``, saturated.
@@ -162,13 +167,18 @@ class TerminalLQR(Continuation):
 
     def feedforward(self, j: int, phi: float) -> np.ndarray:
         """``u_r,j`` (4,): the input that takes the reference velocity from j to j + 1."""
-        r_now, r_next = self.tracked(j, phi), self.tracked(j + 1, phi)
-        turn = self.turn(phi)[3:6, 3:6]
-        return self._hv_pinv @ turn.T @ (r_next[3:6] - self._gvv @ r_now[3:6])
+        return self._law(j, phi)[0]
+
+    def _law(self, j: int, phi: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(u_r,j, r_j, T)`` at heading ``phi``."""
+        r_now, r_next = self.tracked(j, phi, rows=2)
+        turn = self.turn(phi)
+        u_r = self._hv_pinv @ (turn[3:6, 3:6].T @ (r_next[3:6] - self._gvv @ r_now[3:6]))
+        return u_r, r_now, turn
 
     def law(self, j: int, x: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
-        phi = float(x[2])
-        return self.feedforward(j, phi) - self.K @ self.turn(phi).T @ (x - self.tracked(j, phi))
+        u_r, r_now, turn = self._law(j, float(x[2]))
+        return u_r - self.K @ (turn.T @ (x - r_now))
 
 
 CONTINUATIONS: dict[str, type[Continuation]] = {cls.name: cls for cls in (Hold, TerminalLQR)}
