@@ -279,6 +279,7 @@ def pareto(rows: pd.DataFrame, fronts: dict[str, pd.DataFrame]) -> Figure:
         ``iae_y``).
     fronts : dict of str to pandas.DataFrame
         Controller -> its non-dominated rows (with an ``iae`` column), sorted by triggers.
+        ``NAME+...`` variants share ``NAME``'s colour, dashed.
 
     Returns
     -------
@@ -286,13 +287,16 @@ def pareto(rows: pd.DataFrame, fronts: dict[str, pd.DataFrame]) -> Figure:
     """
     fig = Figure(figsize=(8, 5.5))
     ax = fig.subplots()
-    for i, (label, f) in enumerate(fronts.items()):
-        color = f"C{i % 10}"
+    bases = list(dict.fromkeys(label.split("+")[0] for label in fronts))
+    for label, f in fronts.items():
+        # one colour per controller; its "+..." variant (past the horizon) dashed, squares
+        base, variant = label.split("+")[0], "+" in label
+        color = f"C{bases.index(base) % 10}"
         mine = rows[rows["controller"] == label]
-        ax.plot(mine["triggers"], mine["iae_x"] + mine["iae_y"], ".", color=color, alpha=0.3,
-                ms=4)
-        ax.plot(f["triggers"], f["iae"], "-o", color=color, ms=4, lw=1.2,
-                label=f"{label} ({len(f)})")
+        ax.plot(mine["triggers"], mine["iae_x"] + mine["iae_y"], "s" if variant else ".",
+                color=color, alpha=0.25, ms=3)
+        ax.plot(f["triggers"], f["iae"], "--s" if variant else "-o", color=color, ms=4,
+                lw=1.2, label=f"{label} ({len(f)})")
     ax.set(xscale="log", yscale="log", xlabel="MPC solves (triggers)",
            ylabel="IAE x + IAE y [m s]", title="Solves against tracking: fronts per controller")
     ax.grid(alpha=0.3, which="both")

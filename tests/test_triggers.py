@@ -186,7 +186,8 @@ def test_build_trigger_from_settings_and_validation():
     assert isinstance(hybrid, HybridTrigger) and hybrid.horizon == 7
     assert (hybrid.epsilon, hybrid.sigma, hybrid.norm) == (0.1, 0.01, np.inf)
     # the section has a table per policy with thresholds, and nothing else
-    assert set(TriggerSettings.model_fields) == {"norm", "states", "etmpc", "hetmpc"}
+    assert set(TriggerSettings.model_fields) == {"norm", "states", "max_interval", "continuation",
+                                                 "etmpc", "hetmpc"}
     assert set(TRIGGERS) == {"mpc", "etmpc", "hetmpc"}
     # thresholds are validated by the policy's own settings model, also when built directly
     with pytest.raises(ValidationError, match="greater than or equal to 0"):
