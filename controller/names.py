@@ -7,9 +7,6 @@ A name is ``TRIGGER`` or ``OBSERVER-TRIGGER`` with the keys of
 
 from __future__ import annotations
 
-from controller.observers import OBSERVERS
-from controller.triggers import TRIGGERS
-
 OPEN_LOOP = "open-loop"
 """The controller that plays the scenario's ``[excitation]`` torques (identification)."""
 PAPER_CONTROLLERS = ("mpc", "etmpc", "hetmpc", "eso-etmpc", "smo-hetmpc", "ekf-hetmpc")
@@ -18,6 +15,9 @@ PAPER_CONTROLLERS = ("mpc", "etmpc", "hetmpc", "eso-etmpc", "smo-hetmpc", "ekf-h
 
 def controller_names() -> list[str]:
     """Every closed-loop controller name: each trigger alone and with each observer."""
+    from controller.observers import OBSERVERS  # the registries, imported where used: the
+    from controller.triggers import TRIGGERS  # command line's help needs only the names
+
     return [*TRIGGERS, *(f"{o}-{t}" for o in OBSERVERS for t in TRIGGERS)]
 
 
@@ -26,6 +26,9 @@ def parse_controller(name: str) -> tuple[str, str | None]:
 
     Raises ``ValueError`` naming the valid names.
     """
+    from controller.observers import OBSERVERS
+    from controller.triggers import TRIGGERS
+
     observer, _, trigger = name.rpartition("-")
     if trigger not in TRIGGERS or observer not in ("", *OBSERVERS):
         raise ValueError(f"unknown controller {name!r}; expected one of "

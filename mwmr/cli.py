@@ -10,7 +10,7 @@ import os
 import sys
 from pathlib import Path
 
-from controller.names import OPEN_LOOP, PAPER_CONTROLLERS, controller_names, parse_controller
+from controller.names import OPEN_LOOP, PAPER_CONTROLLERS, parse_controller
 
 
 class BadInput(Exception):
@@ -24,6 +24,15 @@ def controller_name(text: str) -> str:
             parse_controller(text)
         except ValueError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def closed_loop_name(text: str) -> str:
+    """argparse type: a closed-loop controller name (OBSERVER-TRIGGER or TRIGGER)."""
+    try:
+        parse_controller(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
     return text
 
 
@@ -80,8 +89,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     result = run_scenario(scenario, args.controller, out, params=_params(args, scenario),
                           progress=not args.quiet)
     m = result.metrics
-    figures = [] if args.controller == OPEN_LOOP else all_figures({args.controller: result.log},
-                                                                  out)
+    figures = ([] if args.controller == OPEN_LOOP or args.no_plots
+               else all_figures({args.controller: result.log}, out))
     print(f"{args.controller} on {scenario.source}: {m['steps']} steps, "
           f"{m['triggers']} MPC solves, QP failures {m['qp_failures']}")
     print("IAE  x {x:.3f}  y {y:.3f}  phi {phi:.3f}".format(**m["iae"]))
@@ -220,12 +229,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--params", help="parameter TOML for the controller's model "
                    "(e.g. from mwmr identify)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("compare", help="all controllers on one scenario: Table 1, Figs. 2-6")
     scenario_args(p)
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--controllers", nargs="+", choices=controller_names(), metavar="NAME",
+    p.add_argument("--controllers", nargs="+", type=closed_loop_name, metavar="NAME",
                    help=f"default: {' '.join(PAPER_CONTROLLERS)}")
     p.add_argument("--params", help="parameter TOML for the controllers' model")
     workers_arg(p)
@@ -235,7 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
     scenario_args(p)
     p.add_argument("--trials", type=int, default=30, help="number of trials (default 30)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--controllers", nargs="+", choices=controller_names(), metavar="NAME",
+    p.add_argument("--controllers", nargs="+", type=closed_loop_name, metavar="NAME",
                    help=f"default: {' '.join(PAPER_CONTROLLERS)}")
     workers_arg(p)
     p.add_argument("--scheduler", help="address of an existing Dask scheduler")
@@ -281,13 +291,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``mwmr`` console command."""
+    args = build_parser().parse_args(argv)  # --help ends here, before any heavy import
     from identification.data import IdentificationError
     from mwmr.master import RunError
     from mwmr.params import ParamsError
     from plant_fmu.build import BuildError
     from scenarios.loader import ScenarioError
 
-    args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except (BadInput, ScenarioError, IdentificationError, ParamsError) as exc:
