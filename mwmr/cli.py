@@ -82,15 +82,14 @@ def cmd_settings(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from mwmr.master import run_scenario
-    from mwmr.plots import all_figures
+    from mwmr.plots import RUN_FIGURES
 
     scenario = _scenario(args)
     out = Path(args.out)
     result = run_scenario(scenario, args.controller, out, params=_params(args, scenario),
-                          progress=not args.quiet)
+                          progress=not args.quiet, figures=not args.no_plots)
     m = result.metrics
-    figures = ([] if args.controller == OPEN_LOOP or args.no_plots
-               else all_figures({args.controller: result.log}, out))
+    figures = [out / name for name in RUN_FIGURES if (out / name).exists()]
     print(f"{args.controller} on {scenario.source}: {m['steps']} steps, "
           f"{m['triggers']} MPC solves, QP failures {m['qp_failures']}")
     print("IAE  x {x:.3f}  y {y:.3f}  phi {phi:.3f}".format(**m["iae"]))
@@ -295,12 +294,13 @@ def main(argv: list[str] | None = None) -> int:
     from identification.data import IdentificationError
     from mwmr.master import RunError
     from mwmr.params import ParamsError
+    from mwmr.runfolder import OutputError
     from plant_fmu.build import BuildError
     from scenarios.loader import ScenarioError
 
     try:
         return args.func(args)
-    except (BadInput, ScenarioError, IdentificationError, ParamsError) as exc:
+    except (BadInput, ScenarioError, IdentificationError, ParamsError, OutputError) as exc:
         print(f"mwmr: error: {exc}", file=sys.stderr)
         return 2
     except (RunError, BuildError) as exc:
@@ -312,6 +312,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("mwmr: interrupted; logs written so far are on disk", file=sys.stderr)
         return 130
+    except OSError as exc:  # a file system that refuses a write, after the run started
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"mwmr: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -8,6 +8,8 @@ leaves a readable log), set ``tau1..tau4`` and the disturbance ``fx fy fw``, ``d
 from __future__ import annotations
 
 import csv
+import errno
+import io
 import shutil
 import tempfile
 import time
@@ -21,6 +23,9 @@ from tqdm import tqdm
 
 from controller.compose import Measurement, build_controller
 from controller.metrics import compute_metrics
+from controller.names import OPEN_LOOP
+from mwmr.plots import RUN_FIGURES, all_figures
+from mwmr.runfolder import run_folder
 from plant_fmu.build import fmu_path
 from plant_fmu.files import write_json_atomic
 from plant_fmu.instance import PlantError, PlantInstance
@@ -85,6 +90,10 @@ class Sensors:
         return Measurement(pose=pose, theta=theta, wheel_speed=speed, wheel_speed_avg=avg)
 
 
+RUN_OUTPUTS = ("log.csv", "metrics.json", *RUN_FIGURES)
+"""What a run writes into its folder (an earlier run's files of these names are removed)."""
+
+
 def run_scenario(
     scenario,
     controller: str,
@@ -92,8 +101,13 @@ def run_scenario(
     params: RobotParams | None = None,
     progress: bool = True,
     fmu: Path | None = None,
+    figures: bool = False,
 ) -> RunResult:
     """Co-simulate ``scenario`` with the named controller (docs/design.md §5.1).
+
+    With ``out_dir`` the folder is one unit (:mod:`mwmr.runfolder`): locked for the run,
+    cleared of an earlier run's results, the log written one flushed row per step, then the
+    figures, then ``metrics.json`` last, with ``complete`` and, if not, the ``reason``.
 
     Parameters
     ----------
@@ -110,6 +124,8 @@ def run_scenario(
         Show a progress bar on long runs.
     fmu : Path, optional
         The plant FMU; default the cached build.
+    figures : bool
+        Also write Figs. 2-6 into ``out_dir`` (after a complete closed-loop run).
 
     Returns
     -------
@@ -119,8 +135,22 @@ def run_scenario(
     Raises
     ------
     RunError
-        After an FMU error, with the log flushed up to the failing step.
+        After an FMU error or a failed log write, with the log's whole rows on disk.
+    mwmr.runfolder.OutputError
+        ``out_dir`` cannot be used, or another run holds it.
     """
+    if out_dir is None:
+        tmp = Path(tempfile.mkdtemp(prefix="mwmr-run-"))
+        try:
+            return _run(scenario, controller, tmp, False, params, progress, fmu, False)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    with run_folder(Path(out_dir), RUN_OUTPUTS) as out:
+        return _run(scenario, controller, out, True, params, progress, fmu, figures)
+
+
+def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams | None,
+         progress: bool, fmu: Path | None, figures: bool) -> RunResult:
     sim = scenario.simulation
     steps = int(round(sim.duration / sim.step))
     plant_values = scenario.plant.fmu_start_values()
@@ -128,9 +158,6 @@ def run_scenario(
     ctrl = build_controller(controller, scenario, params)
     sensors = Sensors(scenario.sensors.pose_noise, scenario.sensors.encoder_counts, sim.step,
                       sim.seed)
-    keep = out_dir is not None
-    out = Path(out_dir) if keep else Path(tempfile.mkdtemp(prefix="mwmr-run-"))
-    out.mkdir(parents=True, exist_ok=True)
     try:
         plant = PlantInstance(fmu or fmu_path(), plant_values, name=controller)
     except PlantError as exc:
@@ -143,45 +170,96 @@ def run_scenario(
     pending = [np.zeros(4)] * delay  # torques computed, not yet applied (computation delay)
     wall0 = time.perf_counter()
     failure = None
+    log_file = out / "log.csv"
     # The controller's matrices are 6 x 6: BLAS threads only add synchronization
     # (bench/bench_e2e.py measures the difference).
     try:
         with (threadpool_limits(limits=1, user_api="blas"),
-              open(out / "log.csv", "w", newline="") as fh):
-            writer = csv.writer(fh)
-            writer.writerow(LOG_COLUMNS)
-            for k in tqdm(range(steps), desc=f"{controller}", unit="step", delay=2.0,
-                          disable=not progress, leave=False):
-                outputs = np.array(plant.outputs())
-                meas = sensors.measure(outputs)
-                c0 = time.process_time()
-                if k == 0:
-                    ctrl.reset(meas)
-                res = ctrl.step(k, meas)
-                cpu += time.process_time() - c0
-                pending.append(res.tau)
-                tau = pending.pop(0)
-                writer.writerow([
-                    f"{times[k]:.10g}", *meas.pose, *outputs[3:6], *pose_ref[k], *tau,
-                    *meas.wheel_speed, *meas.theta, *disturbance[k], *res.f_hat,
-                    int(res.triggered), int(res.qp_failed),
-                    "" if res.solve_ms is None else f"{res.solve_ms:.4f}", *outputs[0:3],
-                ])
-                fh.flush()  # one row per step on disk: an interrupted run stays readable
-                try:
-                    plant.step([*tau, *disturbance[k]], times[k], sim.step)
-                except PlantError as exc:
-                    failure = f"FMU error at t = {times[k]:g} s: {exc}"
-                    break
+              open(log_file, "wb", buffering=0) as fh):
+            log = _RowWriter(fh)
+            try:
+                log.write(LOG_COLUMNS)
+                for k in tqdm(range(steps), desc=f"{controller}", unit="step", delay=2.0,
+                              disable=not progress, leave=False):
+                    outputs = np.array(plant.outputs())
+                    meas = sensors.measure(outputs)
+                    c0 = time.process_time()
+                    if k == 0:
+                        ctrl.reset(meas)
+                    res = ctrl.step(k, meas)
+                    cpu += time.process_time() - c0
+                    pending.append(res.tau)
+                    tau = pending.pop(0)
+                    log.write([
+                        f"{times[k]:.10g}", *meas.pose, *outputs[3:6], *pose_ref[k], *tau,
+                        *meas.wheel_speed, *meas.theta, *disturbance[k], *res.f_hat,
+                        int(res.triggered), int(res.qp_failed),
+                        "" if res.solve_ms is None else f"{res.solve_ms:.4f}", *outputs[0:3],
+                    ])
+                    try:
+                        plant.step([*tau, *disturbance[k]], times[k], sim.step)
+                    except PlantError as exc:
+                        failure = f"FMU error at t = {times[k]:g} s: {exc}"
+                        break
+            except OSError as exc:
+                failure = f"cannot write {log_file}: {exc.strerror or exc}"
+                log.cut()
+            except KeyboardInterrupt:
+                if keep:
+                    _finish(out, _metrics(log_file, sim, controller, scenario, ctrl, cpu, wall0,
+                                          "interrupted"))
+                raise
     finally:
         plant.close()
-    log = pd.read_csv(out / "log.csv")
+    metrics = _metrics(log_file, sim, controller, scenario, ctrl, cpu, wall0, failure)
+    if keep:
+        log = pd.read_csv(log_file)
+        if figures and failure is None and controller != OPEN_LOOP:
+            all_figures({controller: log}, out)
+        _finish(out, metrics)
     if failure is not None:
-        raise RunError(f"{failure}; log up to that step in {out / 'log.csv'}")
+        raise RunError(f"{failure}; log up to that step in {log_file}")
+    return RunResult(log=pd.read_csv(log_file), metrics=metrics)
+
+
+class _RowWriter:
+    """CSV rows onto an unbuffered file, one write per row: a row reaches the file system at
+    once (an interrupted run leaves a readable log), and a refused or short write is cut back
+    to the last whole row (:meth:`cut`)."""
+
+    def __init__(self, fh) -> None:
+        self.fh = fh
+        self.whole = 0  # bytes of the file that hold whole rows
+        self._text = io.StringIO()
+        self._csv = csv.writer(self._text)
+
+    def write(self, row: list) -> None:
+        self._text.seek(0)
+        self._text.truncate()
+        self._csv.writerow(row)
+        data = self._text.getvalue().encode()
+        written = self.fh.write(data)
+        if written != len(data):
+            raise OSError(errno.ENOSPC, "short write (file system full?)")
+        self.whole += written
+
+    def cut(self) -> None:
+        """Drop a partly written row (best effort: the file system may refuse that too)."""
+        try:
+            self.fh.truncate(self.whole)
+        except OSError:
+            pass
+
+
+def _metrics(log_file: Path, sim, controller: str, scenario, ctrl, cpu: float, wall0: float,
+             failure: str | None) -> dict:
+    log = pd.read_csv(log_file)
     metrics = compute_metrics(log, sim.step)
     metrics.update(
         controller=controller,
         scenario=str(scenario.source),
+        complete=failure is None,
+        reason=failure,
         qp_failures=ctrl.qp_failures,
         observer_failures=ctrl.observer_failures,
         controller_cpu_s=cpu,
@@ -189,8 +267,13 @@ def run_scenario(
         observer_cpu_s=ctrl.observer_cpu_s,
         wall_s=time.perf_counter() - wall0,
     )
-    if keep:
+    return metrics
+
+
+def _finish(out: Path, metrics: dict) -> None:
+    """Write ``metrics.json``, the run's last file (best effort when the disk is full)."""
+    try:
         write_json_atomic(out / "metrics.json", metrics)
-    else:
-        shutil.rmtree(out, ignore_errors=True)
-    return RunResult(log=log, metrics=metrics)
+    except OSError:
+        if metrics["complete"]:
+            raise

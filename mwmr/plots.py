@@ -202,6 +202,12 @@ def triggers(runs: dict[str, pd.DataFrame]) -> Figure:
     return fig
 
 
+RUN_FIGURES = {"fig2_trajectory.png": trajectory, "fig3_errors.png": errors,
+               "fig4_iae.png": iae, "fig6_triggers.png": triggers,
+               "fig5_disturbance.png": disturbance}
+"""The figures of a run (Fig. 5 only with an observer), by file name."""
+
+
 def has_estimates(runs: dict[str, pd.DataFrame]) -> bool:
     """Whether any run has a disturbance estimate (an observer), i.e. a Fig. 5.
 
@@ -235,10 +241,8 @@ def all_figures(runs: dict[str, pd.DataFrame], out_dir: Path) -> list[Path]:
         The files written.
     """
     out_dir = Path(out_dir)
-    figures = {"fig2_trajectory.png": trajectory, "fig3_errors.png": errors,
-               "fig4_iae.png": iae, "fig6_triggers.png": triggers}
-    if has_estimates(runs):
-        figures["fig5_disturbance.png"] = disturbance
+    figures = {name: make for name, make in RUN_FIGURES.items()
+               if make is not disturbance or has_estimates(runs)}
     return [save(make(runs), out_dir / name) for name, make in figures.items()]
 
 

@@ -9,6 +9,7 @@ other packages return data and the ``mwmr`` commands write it.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from collections.abc import Callable
@@ -49,7 +50,10 @@ def write_atomic(path: Path, write: Callable[[Path], None]) -> None:
 
 
 def write_json_atomic(path: Path, data: object) -> None:
-    """Write ``data`` as indented JSON, atomically.
+    """Write ``data`` as indented, standard JSON, atomically.
+
+    Non-finite numbers (which JSON does not have) are written as null; a mapping then gets a
+    ``"non_finite"`` list naming where they were.
 
     Parameters
     ----------
@@ -58,7 +62,24 @@ def write_json_atomic(path: Path, data: object) -> None:
     data : object
         Anything ``json.dumps`` accepts.
     """
-    write_atomic(path, lambda tmp: tmp.write_text(json.dumps(data, indent=2) + "\n"))
+    where: list[str] = []
+    clean = _finite(data, "", where)
+    if where and isinstance(clean, dict):
+        clean["non_finite"] = where
+    text = json.dumps(clean, indent=2, allow_nan=False) + "\n"
+    write_atomic(path, lambda tmp: tmp.write_text(text))
+
+
+def _finite(value: object, at: str, where: list[str]) -> object:
+    """``value`` with every non-finite float replaced by None (their paths in ``where``)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        where.append(at or "(top)")
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v, f"{at}.{k}" if at else str(k), where) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v, f"{at}[{i}]", where) for i, v in enumerate(value)]
+    return value
 
 
 def write_text_atomic(path: Path, text: str) -> None:

@@ -34,7 +34,7 @@ def test_run_no_plots_writes_log_and_metrics_only(tmp_path, capsys):
     out = tmp_path / "r"
     assert main(["run", "lemniscate", "--controller", "smo-hetmpc", "--set",
                  "simulation.duration=2", "--no-plots", "--quiet", "--out", str(out)]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["log.csv", "metrics.json"]
+    assert sorted(p.name for p in out.iterdir()) == [".mwmr.lock", "log.csv", "metrics.json"]
 
 
 def test_unknown_controller_is_one_line_exit_2(capsys):

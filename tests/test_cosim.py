@@ -125,7 +125,10 @@ def test_fmu_error_flushes_log_and_exits_1(tmp_path, capsys):
     assert "FMU error at t =" in err and "non-finite" in err
     log = pd.read_csv(out / "log.csv")
     assert len(log) >= 1 and list(log.columns) == LOG_COLUMNS
-    assert not (out / "metrics.json").exists()
+    metrics = json.loads((out / "metrics.json").read_text())  # written last, says why
+    assert metrics["complete"] is False and "FMU error at t =" in metrics["reason"]
+    assert metrics["steps"] == len(log) and metrics["controller"] == "mpc"
+    assert not list(out.glob("fig*.png"))  # no figures of an incomplete run
 
 
 def test_run_error_from_api():

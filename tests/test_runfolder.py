@@ -1,0 +1,101 @@
+"""A run's folder is one unit: locked, cleared of an earlier run, complete or saying why."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pandas as pd
+
+from mwmr.cli import main
+from mwmr.master import LOG_COLUMNS
+
+SHORT = ["--set", "simulation.duration=3", "--quiet"]
+
+
+def cli(*args: str, env_extra: str = "") -> subprocess.Popen:
+    code = f"import sys{env_extra}\nfrom mwmr.cli import main\nsys.exit(main({list(args)!r}))"
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def test_second_run_into_a_busy_folder_exits_2_naming_the_holder(tmp_path, fmu_path):
+    out = tmp_path / "R"
+    first = cli("run", "lemniscate", "--controller", "mpc", "--out", str(out), "--quiet",
+                "--no-plots")
+    lock = out / ".mwmr.lock"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (out / "log.csv").exists():
+        time.sleep(0.05)
+    second = cli("run", "lemniscate", "--controller", "hetmpc", "--out", str(out), "--quiet")
+    _, err = second.communicate(timeout=60)
+    assert second.returncode == 2
+    assert f"in use by another run (pid {first.pid}" in err and err.count("\n") == 1
+    first.communicate(timeout=120)
+    assert first.returncode == 0
+    log = pd.read_csv(out / "log.csv")          # the first run's results, whole and unmixed
+    assert len(log) == 1600 and list(log.columns) == LOG_COLUMNS
+    assert json.loads((out / "metrics.json").read_text())["controller"] == "mpc"
+    assert lock.exists()
+
+
+def test_earlier_results_never_stand_beside_new_ones(tmp_path, capsys):
+    out = tmp_path / "R"
+    assert main(["run", "lemniscate", "--controller", "smo-hetmpc", "--out", str(out),
+                 *SHORT]) == 0
+    assert (out / "fig5_disturbance.png").exists()
+    # another controller, complete: no Fig. 5 of the old run is left
+    assert main(["run", "lemniscate", "--controller", "mpc", "--out", str(out), *SHORT]) == 0
+    assert not (out / "fig5_disturbance.png").exists()
+    assert json.loads((out / "metrics.json").read_text())["controller"] == "mpc"
+    # a run that fails part-way: its own metrics say so, nothing of the earlier run remains
+    assert main(["run", "lemniscate", "--controller", "etmpc", "--out", str(out), *SHORT,
+                 "--set", "plant.D_theta=1000", "--set", "plant.h_max=0.1"]) == 1
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["controller"] == "etmpc" and metrics["complete"] is False
+    assert not list(out.glob("fig*.png"))
+    assert len(pd.read_csv(out / "log.csv")) == metrics["steps"] < 30
+
+
+def test_out_an_existing_file_is_one_line_exit_2(tmp_path, capsys):
+    target = tmp_path / "file"
+    target.write_text("keep me")
+    assert main(["run", "lemniscate", "--out", str(target), *SHORT]) == 2
+    err = capsys.readouterr().err
+    assert "exists and is not a folder" in err and err.count("\n") == 1
+    assert target.read_text() == "keep me"
+
+
+def test_write_error_ends_the_run_with_whole_rows(tmp_path, fmu_path):
+    """A real refused write: the file-size limit (RLIMIT_FSIZE) makes the log's write fail
+    with EFBIG part-way through the run (the FMU's extracted library, ~150 kB, fits under it)."""
+    out = tmp_path / "R"
+    limit = ("\nimport resource, signal\nsignal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+             "resource.setrlimit(resource.RLIMIT_FSIZE, (300000, 300000))")
+    run = cli("run", "lemniscate", "--controller", "mpc", "--out", str(out), "--quiet",
+              "--no-plots", env_extra=limit)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 1 and err.count("\n") == 1
+    assert "cannot write" in err and "log.csv" in err
+    text = (out / "log.csv").read_text()
+    assert os.path.getsize(out / "log.csv") <= 300000 and text.endswith("\n")
+    log = pd.read_csv(out / "log.csv")
+    assert 10 < len(log) < 1600 and not log.drop(columns="solve_ms").isna().any().any()
+    assert all(line.count(",") == len(LOG_COLUMNS) - 1 for line in text.splitlines())
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["complete"] is False and "cannot write" in metrics["reason"]
+
+
+def test_metrics_are_standard_json_when_a_value_overflows(tmp_path, capsys):
+    out = tmp_path / "R"
+    main(["run", "lemniscate", "--controller", "mpc", "--out", str(out), "--no-plots",
+          "--set", "simulation.duration=1", "--set", "plant.x0=1e300", "--quiet"])
+
+    def refuse(name):
+        raise AssertionError(f"non-standard JSON constant {name}")
+
+    metrics = json.loads((out / "metrics.json").read_text(), parse_constant=refuse)
+    assert metrics["ise"]["x"] is None and "ise.x" in metrics["non_finite"]
