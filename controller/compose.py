@@ -104,6 +104,8 @@ class TrackingController:
         self.horizon = mpc.settings.horizon
         self.continuation = continuation if continuation is not None else Hold(mpc)
         self.qp_failures = 0
+        self.qp_attempts = 0
+        self.last_qp_status: str | None = None
         self.observer_failures = 0
         #: CPU time [s] spent in MPC solves and in observer updates since :meth:`reset`
         self.solve_cpu_s = self.observer_cpu_s = 0.0
@@ -121,7 +123,8 @@ class TrackingController:
         self._sequence = self._predicted = None
         self._u_prev = np.zeros(4)
         self._f_hat = np.zeros(3)
-        self.qp_failures = self.observer_failures = 0
+        self.qp_failures = self.qp_attempts = self.observer_failures = 0
+        self.last_qp_status = None
         self.solve_cpu_s = self.observer_cpu_s = 0.0
 
     def _update_observer(self, k: int, measurement: Measurement) -> None:
@@ -173,6 +176,8 @@ class TrackingController:
             c0 = time.process_time()
             solution = self.mpc.solve(x, future, self._u_prev, self._f_hat)
             self.solve_cpu_s += time.process_time() - c0
+            self.qp_attempts += 1
+            self.last_qp_status = solution.status
             result.solve_ms = solution.solve_ms
             if solution.ok:
                 self._sequence, self._predicted = solution.u, solution.x_pred
@@ -206,7 +211,8 @@ class OpenLoopController:
         self.torques = torques
         self.step_size = step
         self.torque_limit = torque_limit
-        self.qp_failures = 0
+        self.qp_failures = self.qp_attempts = 0
+        self.last_qp_status = None
         self.observer_failures = 0
         self.solve_cpu_s = self.observer_cpu_s = 0.0
 

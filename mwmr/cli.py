@@ -87,7 +87,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = _scenario(args)
     out = Path(args.out)
     result = run_scenario(scenario, args.controller, out, params=_params(args, scenario),
-                          progress=not args.quiet, figures=not args.no_plots)
+                          progress=not args.quiet, figures=not args.no_plots,
+                          max_qp_failures=args.max_qp_failures)
     m = result.metrics
     figures = [out / name for name in RUN_FIGURES if (out / name).exists()]
     print(f"{args.controller} on {scenario.source}: {m['steps']} steps, "
@@ -151,6 +152,12 @@ def cmd_identify(args: argparse.Namespace) -> int:
     from identification.identify import format_table, identify
     from mwmr.identify import write_results
 
+    out = Path(args.out)
+    if out.suffix.lower() == ".toml":
+        raise BadInput(f"--out {out}: expected the JSON report's name (e.g. {out.stem}.json); "
+                       "the parameter TOML is written beside it")
+    if out.is_dir():
+        raise BadInput(f"--out {out}: is a folder; expected the JSON report's file name")
     fix = {}
     for item in args.fix or []:
         name, sep, value = item.partition("=")
@@ -168,7 +175,6 @@ def cmd_identify(args: argparse.Namespace) -> int:
         columns[theirs] = ours
     result = identify(Path(args.log), columns=columns or None, fix=fix or None,
                       validation_log=Path(args.validation) if args.validation else None)
-    out = Path(args.out)
     write_results(result, out)
     print(format_table(result))
     print(f"wrote {out} and {out.with_suffix('.toml')}")
@@ -229,6 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", help="parameter TOML for the controller's model "
                    "(e.g. from mwmr identify)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--max-qp-failures", type=int, metavar="N",
+                   help="fail the run (exit 1) after more than N failed MPC solves (default: "
+                   "only when every solve fails)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("compare", help="all controllers on one scenario: Table 1, Figs. 2-6")
@@ -300,7 +309,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return args.func(args)
-    except (BadInput, ScenarioError, IdentificationError, ParamsError, OutputError) as exc:
+    except (BadInput, ScenarioError, IdentificationError, ParamsError, OutputError,
+            UnicodeDecodeError) as exc:
         print(f"mwmr: error: {exc}", file=sys.stderr)
         return 2
     except (RunError, BuildError) as exc:
@@ -312,6 +322,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("mwmr: interrupted; logs written so far are on disk", file=sys.stderr)
         return 130
+    except RecursionError:
+        print("mwmr: error: input nested too deeply", file=sys.stderr)
+        return 2
     except OSError as exc:  # a file system that refuses a write, after the run started
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"mwmr: {where}{exc.strerror or exc}", file=sys.stderr)

@@ -102,6 +102,7 @@ def run_scenario(
     progress: bool = True,
     fmu: Path | None = None,
     figures: bool = False,
+    max_qp_failures: int | None = None,
 ) -> RunResult:
     """Co-simulate ``scenario`` with the named controller (docs/design.md §5.1).
 
@@ -126,6 +127,9 @@ def run_scenario(
         The plant FMU; default the cached build.
     figures : bool
         Also write Figs. 2-6 into ``out_dir`` (after a complete closed-loop run).
+    max_qp_failures : int, optional
+        More failed MPC solves make the run fail (``RunError``, metrics ``complete`` false);
+        default: only a run in which every solve failed.
 
     Returns
     -------
@@ -135,22 +139,26 @@ def run_scenario(
     Raises
     ------
     RunError
-        After an FMU error or a failed log write, with the log's whole rows on disk.
+        After an FMU error, a failed log write, or too many failed MPC solves, with the
+        log's whole rows on disk.
     mwmr.runfolder.OutputError
         ``out_dir`` cannot be used, or another run holds it.
     """
     if out_dir is None:
         tmp = Path(tempfile.mkdtemp(prefix="mwmr-run-"))
         try:
-            return _run(scenario, controller, tmp, False, params, progress, fmu, False)
+            return _run(scenario, controller, tmp, False, params, progress, fmu, False,
+                        max_qp_failures)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     with run_folder(Path(out_dir), RUN_OUTPUTS) as out:
-        return _run(scenario, controller, out, True, params, progress, fmu, figures)
+        return _run(scenario, controller, out, True, params, progress, fmu, figures,
+                    max_qp_failures)
 
 
 def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams | None,
-         progress: bool, fmu: Path | None, figures: bool) -> RunResult:
+         progress: bool, fmu: Path | None, figures: bool,
+         max_qp_failures: int | None) -> RunResult:
     sim = scenario.simulation
     steps = int(round(sim.duration / sim.step))
     plant_values = scenario.plant.fmu_start_values()
@@ -211,6 +219,12 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
                 raise
     finally:
         plant.close()
+    if failure is None and ctrl.qp_failures > _allowed(max_qp_failures, ctrl.qp_attempts):
+        failure = (f"{ctrl.qp_failures} of {ctrl.qp_attempts} MPC solves failed (last: "
+                   f"{ctrl.last_qp_status}); the controller never had a usable plan"
+                   if ctrl.qp_failures == ctrl.qp_attempts else
+                   f"{ctrl.qp_failures} of {ctrl.qp_attempts} MPC solves failed, more than "
+                   f"--max-qp-failures {max_qp_failures} (last: {ctrl.last_qp_status})")
     metrics = _metrics(log_file, sim, controller, scenario, ctrl, cpu, wall0, failure)
     if keep:
         log = pd.read_csv(log_file)
@@ -268,6 +282,11 @@ def _metrics(log_file: Path, sim, controller: str, scenario, ctrl, cpu: float, w
         wall_s=time.perf_counter() - wall0,
     )
     return metrics
+
+
+def _allowed(max_qp_failures: int | None, attempts: int) -> int:
+    """QP failures a run may have: ``max_qp_failures``, or by default all but one."""
+    return max(attempts - 1, 0) if max_qp_failures is None else max_qp_failures
 
 
 def _finish(out: Path, metrics: dict) -> None:

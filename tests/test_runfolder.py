@@ -99,3 +99,36 @@ def test_metrics_are_standard_json_when_a_value_overflows(tmp_path, capsys):
 
     metrics = json.loads((out / "metrics.json").read_text(), parse_constant=refuse)
     assert metrics["ise"]["x"] is None and "ise.x" in metrics["non_finite"]
+
+
+def test_a_run_whose_every_qp_fails_exits_1(tmp_path, capsys):
+    # Q = 1e300 makes every QP numerically unusable: the robot would only ever hold its input
+    out = tmp_path / "R"
+    code = main(["run", "lemniscate", "--controller", "mpc", "--out", str(out), "--no-plots",
+                 "--quiet", "--set", "simulation.duration=2",
+                 "--set", "controller.Q=[1e300, 1e300, 1e300, 1e300, 1e300, 1e300]"])
+    err = capsys.readouterr().err
+    assert code == 1 and "20 of 20 MPC solves failed" in err and err.count("\n") == 1
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["complete"] is False and metrics["qp_failures"] == 20
+
+
+def test_max_qp_failures_sets_the_bar(tmp_path, capsys):
+    args = ["run", "lemniscate", "--controller", "mpc", "--no-plots", "--quiet",
+            "--set", "simulation.duration=2"]
+    assert main([*args, "--out", str(tmp_path / "a"), "--max-qp-failures", "0"]) == 0
+    assert json.loads((tmp_path / "a" / "metrics.json").read_text())["complete"] is True
+    failing = [*args, "--set", "controller.Q=[1e300, 1e300, 1e300, 1e300, 1e300, 1e300]"]
+    # the user accepts up to 100 failures: the run ends complete, its failures counted
+    assert main([*failing, "--out", str(tmp_path / "b"), "--max-qp-failures", "100"]) == 0
+    metrics = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert metrics["complete"] is True and metrics["qp_failures"] == 20
+
+
+def test_identify_out_toml_would_overwrite_itself(tmp_path, capsys):
+    log = tmp_path / "log.csv"
+    log.write_text("time\n0\n")
+    assert main(["identify", str(log), "--out", str(tmp_path / "fit.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "expected the JSON report's name (e.g. fit.json)" in err
+    assert not (tmp_path / "fit.toml").exists()
