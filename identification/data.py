@@ -24,6 +24,16 @@ POSE_COLUMNS = ("x", "y", "phi")
 REQUIRED_COLUMNS = ("time", *TORQUE_COLUMNS, *ANGLE_COLUMNS, *POSE_COLUMNS)
 
 MIN_SAMPLES = 200
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
+"""``--time-unit``: seconds per unit of the log's time column."""
+ANGLE_UNITS = {"rad": 1.0, "deg": np.pi / 180.0}
+"""``--angle-unit``: radians per unit of the log's angle columns (theta1..4, phi)."""
+DT_RANGE = (1e-4, 1.0)
+"""Sample times [s] a robot log can have; outside, the time column is in another unit."""
+MAX_WHEEL_SPEED = 300.0
+"""Fastest plausible wheel speed [rad/s] (about 2900 rpm): faster angles are not radians."""
+MAX_YAW_RATE = 20.0
+"""Fastest plausible turn of a mobile robot [rad/s]."""
 """Fewest rows accepted: the derivative windows (~0.15 s), the 8 parameters and a held-out
 validation part all need data; 200 rows are 2 s at 100 Hz."""
 
@@ -105,7 +115,8 @@ class IdentData:
 
 
 def load_log(path: str | Path, columns: Mapping[str, str] | None = None, *,
-             min_samples: int = MIN_SAMPLES) -> IdentData:
+             min_samples: int = MIN_SAMPLES, time_unit: str = "s",
+             angle_unit: str = "rad") -> IdentData:
     """Read and check the CSV log at ``path``.
 
     Parameters
@@ -116,6 +127,9 @@ def load_log(path: str | Path, columns: Mapping[str, str] | None = None, *,
         Mapping ``{name in the file: our name}`` (our names: REQUIRED_COLUMNS).
     min_samples : int
         Fewest rows accepted.
+    time_unit, angle_unit : str
+        What the log's time and angle columns use (keys of :data:`TIME_UNITS`,
+        :data:`ANGLE_UNITS`); converted to seconds and radians.
 
     Returns
     -------
@@ -137,12 +151,14 @@ def load_log(path: str | Path, columns: Mapping[str, str] | None = None, *,
     except (OSError, UnicodeDecodeError, pd.errors.ParserError,
             pd.errors.EmptyDataError) as exc:
         raise IdentificationError(f"{path}: cannot read as CSV: {exc}") from None
-    return from_frame(frame, source=str(path), columns=columns, min_samples=min_samples)
+    return from_frame(frame, source=str(path), columns=columns, min_samples=min_samples,
+                      time_unit=time_unit, angle_unit=angle_unit)
 
 
 def from_frame(frame: pd.DataFrame, source: str = "<DataFrame>",
                columns: Mapping[str, str] | None = None, *,
-               min_samples: int = MIN_SAMPLES) -> IdentData:
+               min_samples: int = MIN_SAMPLES, time_unit: str = "s",
+               angle_unit: str = "rad") -> IdentData:
     """Check a log already in a DataFrame (same rules as :func:`load_log`).
 
     Parameters
@@ -155,6 +171,8 @@ def from_frame(frame: pd.DataFrame, source: str = "<DataFrame>",
         Mapping ``{name in the frame: our name}`` (our names: REQUIRED_COLUMNS).
     min_samples : int
         Fewest rows accepted.
+    time_unit, angle_unit : str
+        Units of the time and angle columns (see :func:`load_log`).
 
     Returns
     -------
@@ -167,8 +185,15 @@ def from_frame(frame: pd.DataFrame, source: str = "<DataFrame>",
         When the mapping targets an unknown name, a column is missing or appears more than
         once, a value is NaN/inf or not a number, there are fewer than ``min_samples`` rows,
         the time is not strictly increasing, or a step deviates from the median step by
-        more than ``TIME_JITTER`` of it.
+        more than ``TIME_JITTER`` of it, or the units look wrong: a sample time outside
+        :data:`DT_RANGE`, wheels faster than :data:`MAX_WHEEL_SPEED` or a turn faster than
+        :data:`MAX_YAW_RATE` (then the message names ``--time-unit`` / ``--angle-unit``).
     """
+    for unit, known, option in ((time_unit, TIME_UNITS, "--time-unit"),
+                                (angle_unit, ANGLE_UNITS, "--angle-unit")):
+        if unit not in known:
+            raise IdentificationError(f"{source}: {option} {unit!r}: expected one of "
+                                      f"{', '.join(known)}")
     if columns:
         unknown = sorted(set(columns.values()) - set(REQUIRED_COLUMNS))
         if unknown:
@@ -203,6 +228,9 @@ def from_frame(frame: pd.DataFrame, source: str = "<DataFrame>",
         raise IdentificationError(
             f"{source}: too few samples: {n} row(s), identification needs at least "
             f"{min_samples}")
+    values["time"] = values["time"] * TIME_UNITS[time_unit]
+    for name in (*ANGLE_COLUMNS, "phi"):
+        values[name] = values[name] * ANGLE_UNITS[angle_unit]
     time = values["time"]
     step = np.diff(time)
     if np.any(step <= 0.0):
@@ -217,8 +245,23 @@ def from_frame(frame: pd.DataFrame, source: str = "<DataFrame>",
         raise IdentificationError(
             f"{source}: non-uniform time step: median {dt:.6g} s but {step[k]:.6g} s between "
             f"rows {k} and {k + 1}; resample the log to a fixed step")
+    if not DT_RANGE[0] <= dt <= DT_RANGE[1]:
+        raise IdentificationError(
+            f"{source}: the sample time is {dt:.6g} s, outside the {DT_RANGE[0]:g}..."
+            f"{DT_RANGE[1]:g} s of a robot log: is the time column in another unit? "
+            f"(--time-unit {' | '.join(TIME_UNITS)}; now {time_unit})")
     tau = np.column_stack([values[c] for c in TORQUE_COLUMNS])
     theta = np.column_stack([values[c] for c in ANGLE_COLUMNS])
     pose = np.column_stack([values[c] for c in POSE_COLUMNS])
     pose[:, 2] = np.unwrap(pose[:, 2])  # a heading wrapped to (-pi, pi] made continuous
+    wheel = float(np.max(np.abs(np.diff(theta, axis=0)))) / dt
+    yaw = float(np.max(np.abs(np.diff(pose[:, 2])))) / dt
+    if wheel > MAX_WHEEL_SPEED or yaw > MAX_YAW_RATE:
+        what = (f"wheel angles change by up to {wheel * dt:.4g} per sample ({wheel:.4g} "
+                f"rad/s, more than {MAX_WHEEL_SPEED:g})" if wheel > MAX_WHEEL_SPEED else
+                f"the heading changes by up to {yaw * dt:.4g} per sample ({yaw:.4g} rad/s, "
+                f"more than {MAX_YAW_RATE:g})")
+        raise IdentificationError(
+            f"{source}: {what}: are the angles in another unit? (--angle-unit "
+            f"{' | '.join(ANGLE_UNITS)}; now {angle_unit})")
     return IdentData(time=time, tau=tau, theta=theta, pose=pose, dt=dt, source=source)

@@ -156,7 +156,8 @@ class IdentResult:
 def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
              fix: Mapping[str, float] | None = None,
              validation_log: str | Path | None = None, holdout: float = 0.25,
-             geometry: RobotParams | None = None, refine: bool = True) -> IdentResult:
+             geometry: RobotParams | None = None, refine: bool = True,
+             time_unit: str = "s", angle_unit: str = "rad") -> IdentResult:
     """Identify ``m, Jz, Jw, D_theta, fc1..fc4`` from the CSV log at ``log_path``.
 
     Parameters
@@ -178,6 +179,8 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
         docs/design.md §2 by default.
     refine : bool
         Run the output-error stage (else report the linear estimate).
+    time_unit, angle_unit : str
+        Units of the logs' time and angle columns (``s``/``ms``/``us``, ``rad``/``deg``).
 
     Returns
     -------
@@ -187,10 +190,11 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
     Raises
     ------
     IdentificationError
-        For unusable logs or arguments.
+        For unusable logs or arguments (including units that look wrong).
     """
-    data = load_log(log_path, columns)
-    val = load_log(validation_log, columns) if validation_log is not None else None
+    units = {"time_unit": time_unit, "angle_unit": angle_unit}
+    data = load_log(log_path, columns, **units)
+    val = load_log(validation_log, columns, **units) if validation_log is not None else None
     return identify_data(data, fix=fix, validation=val, holdout=holdout, geometry=geometry,
                          refine=refine)
 

@@ -174,7 +174,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
             raise BadInput(f"--column {item!r}: expected THEIR_NAME=OUR_NAME, e.g. t=time")
         columns[theirs] = ours
     result = identify(Path(args.log), columns=columns or None, fix=fix or None,
-                      validation_log=Path(args.validation) if args.validation else None)
+                      validation_log=Path(args.validation) if args.validation else None,
+                      time_unit=args.time_unit, angle_unit=args.angle_unit)
     write_results(result, out)
     print(format_table(result))
     print(f"wrote {out} and {out.with_suffix('.toml')}")
@@ -286,6 +287,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--column", action="append", metavar="THEIRS=OURS",
                    help="map a column name of the log to ours (repeatable)")
     p.add_argument("--validation", help="second log for validation (default: held-out tail)")
+    p.add_argument("--time-unit", default="s", metavar="UNIT",
+                   help="unit of the log's time column: s (default), ms, us")
+    p.add_argument("--angle-unit", default="rad", metavar="UNIT",
+                   help="unit of theta1..theta4 and phi: rad (default), deg")
     p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser("estimators", help="SMO vs ESO vs EKF study on a scenario")

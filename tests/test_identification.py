@@ -482,3 +482,30 @@ def test_bad_logs_exit_2(noisy_log, tmp_path, capsys, edit, reason):
     err = capsys.readouterr().err
     assert "bad.csv" in err and reason in err.lower(), err
     assert not (tmp_path / "o.json").exists()
+
+
+def test_wrong_units_are_refused_and_can_be_declared(noisy_log, tmp_path, capsys):
+    """An excitation log with angles in degrees or time in milliseconds is refused before
+    any fit (it once gave m = 0.006 kg, "identifiable: yes"); declared, it gives the
+    estimates of the log in SI units."""
+    path, frame = noisy_log
+    angles = ["theta1", "theta2", "theta3", "theta4", "phi"]
+    deg = frame.assign(**{c: np.degrees(frame[c]) for c in angles})
+    ms = frame.assign(time=frame["time"] * 1000.0)
+    deg_path, ms_path = write_log(deg, tmp_path / "deg.csv"), write_log(ms, tmp_path / "ms.csv")
+    out = tmp_path / "fit.json"
+    assert main(["identify", str(deg_path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "rad/s" in err and "--angle-unit rad | deg; now rad" in err
+    assert main(["identify", str(ms_path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "sample time is 10 s" in err and "--time-unit s | ms | us; now s" in err
+    assert not out.exists() and not out.with_suffix(".toml").exists()
+    # declared units: the same data as the SI log, to the 12 digits write_log keeps
+    si = load_log(path)
+    for log in (load_log(deg_path, angle_unit="deg"), load_log(ms_path, time_unit="ms")):
+        np.testing.assert_allclose(log.theta, si.theta, rtol=1e-11, atol=1e-12)
+        np.testing.assert_allclose(log.pose, si.pose, rtol=1e-11, atol=1e-12)
+        assert log.dt == pytest.approx(si.dt, rel=1e-11)
+    with pytest.raises(IdentificationError, match="--angle-unit 'grad': expected one of rad"):
+        load_log(path, angle_unit="grad")
