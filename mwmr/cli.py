@@ -36,10 +36,16 @@ def closed_loop_name(text: str) -> str:
     return text
 
 
-def _scenario(args: argparse.Namespace):
+def _scenario(args: argparse.Namespace, check: bool = True):
+    """The scenario of the command line; with ``check``, refused if a run of it would not
+    finish sensibly (:mod:`mwmr.budget`) unless ``--force``."""
+    from mwmr.budget import check as check_budget
     from scenarios.loader import load_scenario, scenario_path
 
-    return load_scenario(scenario_path(args.scenario), args.set or [])
+    scenario = load_scenario(scenario_path(args.scenario), args.set or [])
+    if check and not args.force:
+        check_budget(scenario, str(scenario.source))
+    return scenario
 
 
 def _params(args: argparse.Namespace, scenario):
@@ -76,7 +82,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_settings(args: argparse.Namespace) -> int:
     from scenarios.loader import describe_settings
 
-    print(describe_settings(_scenario(args)))
+    print(describe_settings(_scenario(args, check=False)))
     return 0
 
 
@@ -204,6 +210,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                        help="override a scenario key (repeatable)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
+        p.add_argument("--force", action="store_true",
+                       help="run even what the cost estimate refuses (sub-steps, horizon, ...)")
 
     def workers_arg(p: argparse.ArgumentParser) -> None:
         p.add_argument("--workers", type=int, default=None,
@@ -306,6 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``mwmr`` console command."""
     args = build_parser().parse_args(argv)  # --help ends here, before any heavy import
     from identification.data import IdentificationError
+    from mwmr.budget import BudgetError
     from mwmr.master import RunError
     from mwmr.params import ParamsError
     from mwmr.runfolder import OutputError
@@ -315,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (BadInput, ScenarioError, IdentificationError, ParamsError, OutputError,
-            UnicodeDecodeError) as exc:
+            BudgetError, UnicodeDecodeError) as exc:
         print(f"mwmr: error: {exc}", file=sys.stderr)
         return 2
     except (RunError, BuildError) as exc:

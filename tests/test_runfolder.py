@@ -9,6 +9,7 @@ import sys
 import time
 
 import pandas as pd
+import pytest
 
 from mwmr.cli import main
 from mwmr.master import LOG_COLUMNS
@@ -132,3 +133,29 @@ def test_identify_out_toml_would_overwrite_itself(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "expected the JSON report's name (e.g. fit.json)" in err
     assert not (tmp_path / "fit.toml").exists()
+
+
+@pytest.mark.parametrize(("setting", "fragment"), [
+    ("plant.h_max=1e-9", "fmu_substeps_per_step = 1e+08 > 1e+05 (simulation.step / plant.h_max)"),
+    ("observer.smo.substeps=1000000000", "observer_substeps = 1e+09"),
+    ("controller.horizon=10000", "horizon = 1e+04 > 200 (controller.horizon)"),
+    ("simulation.duration=1e9", "steps = 1e+10 > 2e+06"),
+])
+def test_runs_that_cannot_finish_are_refused_with_the_numbers(tmp_path, capsys, setting,
+                                                              fragment):
+    out = tmp_path / "R"
+    assert main(["run", "lemniscate", "--set", setting, "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert fragment in err and "--force" in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_force_runs_it_and_the_fmu_caps_a_step(tmp_path, capsys):
+    """With --force the estimate is skipped; the FMU itself refuses a communication step of
+    more than a million sub-steps, so a doStep always returns quickly."""
+    out = tmp_path / "R"
+    code = main(["run", "lemniscate", "--set", "plant.h_max=1e-9", "--set",
+                 "simulation.duration=1", "--force", "--no-plots", "--quiet", "--out", str(out)])
+    assert code == 1
+    assert "more than 1e+06 sub-steps" in capsys.readouterr().err
+    assert json.loads((out / "metrics.json").read_text())["steps"] == 1  # refused at once

@@ -642,7 +642,7 @@ static void rk4_step(const ModelData *d, double *x, double h) {
     }
 }
 
-#define MAX_SUBSTEPS 1.0e8
+#define MAX_SUBSTEPS 1.0e6 /* a doStep returns within a fraction of a second */
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize,
