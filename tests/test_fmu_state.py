@@ -121,3 +121,30 @@ def test_model_exchange_state_round_trip(make_plant) -> None:
     with pytest.raises(Exception, match="fmi2DeSerializeFMUstate"):
         cs.fmu.deSerializeFMUstate(blob)
     assert "Model Exchange instance" in cs.errors()[-1]
+
+
+@pytest.mark.parametrize(("name", "value", "message"), [
+    ("m", -1.0, "the state's parameters are invalid: mass m = -1 kg must be positive"),
+    ("Jz", float("nan"), "the state's parameters are invalid: yaw inertia Jz = nan"),
+    ("h_max", 0.0, "the state's parameters are invalid: h_max = 0 s must be positive"),
+    ("x", float("inf"), "the state's x is not finite"),
+])
+def test_restored_state_goes_through_the_initialization_checks(make_plant, fmu_info, name,
+                                                               value, message) -> None:
+    """A serialized state with invalid contents (edited bytes: a master cannot produce it
+    otherwise) is refused with a message, and the instance keeps its own state."""
+    import struct
+
+    plant = make_plant()
+    plant.initialize({"vx0": 0.3})
+    state = plant.fmu.getFMUstate()
+    blob = bytearray(plant.fmu.serializeFMUstate(state))
+    header = 4 + 4 + 4 + 4 + 8          # magic, version, type, mode, time
+    offset = header + 8 * fmu_info.vr[name]
+    assert struct.unpack_from("d", blob, offset)[0] == plant.get([name])[0]  # the layout
+    struct.pack_into("d", blob, offset, value)
+    with pytest.raises(Exception, match="fmi2DeSerializeFMUstate"):
+        plant.fmu.deSerializeFMUstate(bytes(blob))
+    assert message in plant.errors()[-1]
+    plant.fmu.freeFMUstate(state)
+    assert plant.get(["vx"])[0] == 0.3

@@ -514,6 +514,23 @@ static int check_snapshot(const Instance *inst, const Snapshot *s, const char *f
         log_error(inst, "%s: state holds an invalid mode %d", fname, (int)s->mode);
         return 0;
     }
+    /* a restored state passes the checks of initialization: parameters, finite states */
+    char msg[256];
+    if (model_check_parameters(&s->data, msg, sizeof(msg))) {
+        log_error(inst, "%s: the state's parameters are invalid: %s", fname, msg);
+        return 0;
+    }
+    if (!isfinite(s->time)) {
+        log_error(inst, "%s: the state's time %g is not finite", fname, s->time);
+        return 0;
+    }
+    for (int i = 0; i < N_STATES; i++) {
+        if (!isfinite(s->data.real[VR_STATE0 + i])) {
+            log_error(inst, "%s: the state's %s is not finite", fname,
+                      model_real_vars[VR_STATE0 + i].name);
+            return 0;
+        }
+    }
     return 1;
 }
 
