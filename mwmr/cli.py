@@ -36,6 +36,16 @@ def closed_loop_name(text: str) -> str:
     return text
 
 
+def _study_folder(text: str) -> Path:
+    """``--out`` of a study: refused before any run if it is not a usable folder."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise BadInput(f"--out {path}: exists and is not a folder")
+    if path.is_dir() and not os.access(path, os.W_OK | os.X_OK):
+        raise BadInput(f"--out {path}: the folder is not writable")
+    return path
+
+
 def _scenario(args: argparse.Namespace, check: bool = True):
     """The scenario of the command line; with ``check``, refused if a run of it would not
     finish sensibly (:mod:`mwmr.budget`) unless ``--force``."""
@@ -113,7 +123,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from mwmr.compare import compare
 
     scenario = _scenario(args)
-    compare(scenario, Path(args.out), controllers=args.controllers or list(PAPER_CONTROLLERS),
+    compare(scenario, _study_folder(args.out),
+            controllers=args.controllers or list(PAPER_CONTROLLERS),
             params=_params(args, scenario), progress=not args.quiet, workers=args.workers)
     return 0
 
@@ -126,7 +137,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise BadInput(f"--workers must be >= 1, got {args.workers}")
     scenario = _scenario(args)
-    montecarlo(scenario, Path(args.out), trials=args.trials,
+    montecarlo(scenario, _study_folder(args.out), trials=args.trials,
                controllers=args.controllers or list(PAPER_CONTROLLERS), workers=args.workers,
                scheduler=args.scheduler, progress=not args.quiet)
     return 0
@@ -148,7 +159,7 @@ def cmd_pareto(args: argparse.Namespace) -> int:
     if any(h < 1 for h in args.horizons or []):
         raise BadInput(f"--horizons: expected integers >= 1, got {args.horizons}")
     scenario = _scenario(args)
-    pareto(scenario, Path(args.out), labels=labels, points=args.points,
+    pareto(scenario, _study_folder(args.out), labels=labels, points=args.points,
            horizons=args.horizons, iae_targets=args.iae_targets, workers=args.workers,
            scheduler=args.scheduler, progress=not args.quiet)
     return 0
@@ -191,7 +202,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 def cmd_estimators(args: argparse.Namespace) -> int:
     from mwmr.estimators import estimator_study
 
-    estimator_study(_scenario(args), Path(args.out), progress=not args.quiet,
+    estimator_study(_scenario(args), _study_folder(args.out), progress=not args.quiet,
                     quick=args.quick, workers=args.workers)
     return 0
 

@@ -159,3 +159,15 @@ def test_force_runs_it_and_the_fmu_caps_a_step(tmp_path, capsys):
     assert code == 1
     assert "more than 1e+06 sub-steps" in capsys.readouterr().err
     assert json.loads((out / "metrics.json").read_text())["steps"] == 1  # refused at once
+
+
+@pytest.mark.parametrize("command", [["compare"], ["montecarlo", "--trials", "1"],
+                                     ["pareto", "--points", "1"], ["estimators", "--quick"]])
+def test_a_study_into_a_file_is_refused_before_it_runs(tmp_path, capsys, command):
+    target = tmp_path / "file"
+    target.write_text("keep me")
+    code = main([command[0], "lemniscate", "--out", str(target), *command[1:], "--quiet",
+                 "--workers", "1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "exists and is not a folder" in err and err.count("\n") == 1
+    assert target.read_text() == "keep me"
