@@ -36,7 +36,7 @@ def make_log(seconds: float, step: float, noise: bool) -> pd.DataFrame:
     """The excitation experiment on the TRUE robot, co-simulated with the real FMU by the
     master (open loop), optionally with noisy sensors; the log as ``mwmr run`` writes it."""
     overrides = [f"simulation.duration={seconds}", f"simulation.step={step}"]
-    overrides += [f"plant.{k}={v}" for k, v in TRUE.fmu_start_values().items()
+    overrides += [f"plant.{k}={v}" for k, v in TRUE.values().items()
                   if k in PARAM_NAMES]
     if noise:
         overrides += ["sensors.pose_noise=[0.001, 0.001, 0.002]", "sensors.encoder_counts=4096"]

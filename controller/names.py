@@ -13,14 +13,6 @@ PAPER_CONTROLLERS = ("mpc", "etmpc", "hetmpc", "eso-etmpc", "smo-hetmpc", "ekf-h
 """The paper's Table 1 comparison (and its EKF baseline): what ``compare`` runs by default."""
 
 
-def controller_names() -> list[str]:
-    """Every closed-loop controller name: each trigger alone and with each observer."""
-    from controller.observers import OBSERVERS  # the registries, imported where used: the
-    from controller.triggers import TRIGGERS  # command line's help needs only the names
-
-    return [*TRIGGERS, *(f"{o}-{t}" for o in OBSERVERS for t in TRIGGERS)]
-
-
 def parse_controller(name: str) -> tuple[str, str | None]:
     """(trigger name, observer name or None) of a controller name such as ``smo-hetmpc``.
 

@@ -47,9 +47,12 @@ NonNegativeInt = Annotated[int, Field(strict=True, ge=0)]
 
 
 def broadcast(n: int):
-    """A before-validator that expands a scalar to ``n`` equal entries (``R = 0.1``)."""
+    """A before-validator that expands a scalar to ``n`` equal entries (``R = 0.1``) and
+    takes a numpy array as a list."""
 
     def expand(value: Any) -> Any:
+        if hasattr(value, "tolist") and not isinstance(value, int | float):
+            value = value.tolist()  # numpy array (or numpy scalar, then expanded below)
         if isinstance(value, int | float) and not isinstance(value, bool):
             return (value,) * n
         return value

@@ -188,12 +188,10 @@ class BodySimulator:
         """
         values = np.asarray(values, dtype=float)
         by_name = {n: np.repeat(values[:, i], segments) for i, n in enumerate(PARAM_NAMES)}
-        m, jz, jw = by_name["m"], by_name["Jz"], by_name["Jw"]
-        k = 4.0 * jw / self.r**2
-        m_c = 0.0 * m if self.paper_model else m      # BodyDynamics: eq. (10) has no m_c
+        m_c, imt, ijt = self.dynamics.inertia(by_name["m"], by_name["Jz"], by_name["Jw"],
+                                              self.paper_model)
         return {"m": m_c, "friction": Friction.from_values(by_name, self.w_eps),
-                "imt": 1.0 / np.maximum(m + k, 1e-12),
-                "ijt": 1.0 / np.maximum(jz + k * self.a**2, 1e-15)}
+                "imt": imt, "ijt": ijt}
 
     def simulate(self, values: np.ndarray, u0: np.ndarray, tau: np.ndarray, dt: float,
                  n_sub: int, fw: np.ndarray | None = None) -> np.ndarray:

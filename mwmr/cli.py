@@ -19,12 +19,7 @@ class BadInput(Exception):
 
 def controller_name(text: str) -> str:
     """argparse type: a controller name (the six, OBSERVER-TRIGGER, or open-loop)."""
-    if text != OPEN_LOOP:
-        try:
-            parse_controller(text)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-    return text
+    return text if text == OPEN_LOOP else closed_loop_name(text)
 
 
 def closed_loop_name(text: str) -> str:
@@ -38,12 +33,9 @@ def closed_loop_name(text: str) -> str:
 
 def _study_folder(text: str) -> Path:
     """``--out`` of a study: refused before any run if it is not a usable folder."""
-    path = Path(text)
-    if path.exists() and not path.is_dir():
-        raise BadInput(f"--out {path}: exists and is not a folder")
-    if path.is_dir() and not os.access(path, os.W_OK | os.X_OK):
-        raise BadInput(f"--out {path}: the folder is not writable")
-    return path
+    from mwmr.runfolder import check_folder
+
+    return check_folder(Path(text))
 
 
 def _scenario(args: argparse.Namespace, check: bool = True):

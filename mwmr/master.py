@@ -13,6 +13,7 @@ import io
 import shutil
 import tempfile
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -175,7 +176,7 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
     pose_ref = scenario.reference.evaluate(times)
     cpu = 0.0
     delay = scenario.controller.delay_steps
-    pending = [np.zeros(4)] * delay  # torques computed, not yet applied (computation delay)
+    pending = deque([np.zeros(4)] * delay)  # torques computed, not yet applied (the delay)
     wall0 = time.perf_counter()
     failure = None
     log_file = out / "log.csv"
@@ -184,9 +185,9 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
     try:
         with (threadpool_limits(limits=1, user_api="blas"),
               open(log_file, "wb", buffering=0) as fh):
-            log = _RowWriter(fh)
+            rows = _RowWriter(fh)
             try:
-                log.write(LOG_COLUMNS)
+                rows.write(LOG_COLUMNS)
                 for k in tqdm(range(steps), desc=f"{controller}", unit="step", delay=2.0,
                               disable=not progress, leave=False):
                     outputs = np.array(plant.outputs())
@@ -197,8 +198,8 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
                     res = ctrl.step(k, meas)
                     cpu += time.process_time() - c0
                     pending.append(res.tau)
-                    tau = pending.pop(0)
-                    log.write([
+                    tau = pending.popleft()
+                    rows.write([
                         f"{times[k]:.10g}", *meas.pose, *outputs[3:6], *pose_ref[k], *tau,
                         *meas.wheel_speed, *meas.theta, *disturbance[k], *res.f_hat,
                         int(res.triggered), int(res.qp_failed),
@@ -211,11 +212,11 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
                         break
             except OSError as exc:
                 failure = f"cannot write {log_file}: {exc.strerror or exc}"
-                log.cut()
+                rows.cut()
             except KeyboardInterrupt:
                 if keep:
-                    _finish(out, _metrics(log_file, sim, controller, scenario, ctrl, cpu, wall0,
-                                          "interrupted"))
+                    _finish(out, _metrics(pd.read_csv(log_file), sim, controller, scenario,
+                                          ctrl, cpu, wall0, "interrupted"))
                 raise
     finally:
         plant.close()
@@ -225,15 +226,15 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
                    if ctrl.qp_failures == ctrl.qp_attempts else
                    f"{ctrl.qp_failures} of {ctrl.qp_attempts} MPC solves failed, more than "
                    f"--max-qp-failures {max_qp_failures} (last: {ctrl.last_qp_status})")
-    metrics = _metrics(log_file, sim, controller, scenario, ctrl, cpu, wall0, failure)
+    log = pd.read_csv(log_file)
+    metrics = _metrics(log, sim, controller, scenario, ctrl, cpu, wall0, failure)
     if keep:
-        log = pd.read_csv(log_file)
         if figures and failure is None and controller != OPEN_LOOP:
             all_figures({controller: log}, out)
         _finish(out, metrics)
     if failure is not None:
         raise RunError(f"{failure}; log up to that step in {log_file}")
-    return RunResult(log=pd.read_csv(log_file), metrics=metrics)
+    return RunResult(log=log, metrics=metrics)
 
 
 class _RowWriter:
@@ -265,9 +266,8 @@ class _RowWriter:
             pass
 
 
-def _metrics(log_file: Path, sim, controller: str, scenario, ctrl, cpu: float, wall0: float,
-             failure: str | None) -> dict:
-    log = pd.read_csv(log_file)
+def _metrics(log: pd.DataFrame, sim, controller: str, scenario, ctrl, cpu: float,
+             wall0: float, failure: str | None) -> dict:
     metrics = compute_metrics(log, sim.step)
     metrics.update(
         controller=controller,

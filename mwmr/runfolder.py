@@ -27,6 +27,22 @@ class FolderBusy(OutputError):
     """Another run holds the output folder."""
 
 
+def check_folder(path: Path) -> Path:
+    """``path`` as an output folder: missing (it will be made) or a writable folder.
+
+    Raises
+    ------
+    OutputError
+        ``path`` is a file, or a folder this process cannot write.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{path}: --out exists and is not a folder")
+    if path.is_dir() and not os.access(path, os.W_OK | os.X_OK):
+        raise OutputError(f"{path}: --out is a folder this process cannot write")
+    return path
+
+
 @contextmanager
 def run_folder(path: Path, outputs: Iterable[str]) -> Iterator[Path]:
     """Hold ``path`` for one run and clear the files an earlier run left there.
@@ -51,12 +67,10 @@ def run_folder(path: Path, outputs: Iterable[str]) -> Iterator[Path]:
     OutputError
         The folder cannot be created or written (a file of that name, permissions).
     """
-    path = Path(path)
+    path = check_folder(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
         fd = os.open(path / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
-    except FileExistsError:
-        raise OutputError(f"{path}: --out exists and is not a folder") from None
     except OSError as exc:
         raise OutputError(f"{path}: cannot use as output folder: {exc.strerror}") from None
     try:

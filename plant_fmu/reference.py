@@ -167,16 +167,6 @@ class RobotParams:
                 out[f.name] = value
         return out
 
-    def fmu_start_values(self) -> dict[str, float]:
-        """The parameters under the FMU's variable names (docs/design.md §3).
-
-        Returns
-        -------
-        dict of str to float
-            The same as :meth:`values`.
-        """
-        return self.values()
-
     def with_values(self, values: dict[str, float]) -> RobotParams:
         """A copy with the FMU-named ``values`` replaced.
 
@@ -275,21 +265,6 @@ class Friction:
             Torque per wheel [N m], the broadcast shape of ``fc`` and ``w``.
         """
         return self.fc * np.tanh(np.asarray(w) / self.w_eps)
-
-    def torque(self, w: np.ndarray) -> np.ndarray:
-        """The whole friction torque of each wheel at speeds ``w`` [N m].
-
-        Parameters
-        ----------
-        w : ndarray, shape (4,) or (4, N)
-            Wheel speeds [rad/s], broadcasting against ``fc``.
-
-        Returns
-        -------
-        ndarray
-            ``D_theta w + feedforward(w)`` per wheel [N m].
-        """
-        return self.D_theta * np.asarray(w) + self.feedforward(w)
 
     def net(self, tau: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Wheel torque left after friction, ``tau - D_theta w - feedforward(w)``.
@@ -424,24 +399,27 @@ class BodyDynamics:
         out[2] = g[2] * inv_jt
         return out
 
-    @staticmethod
-    def inertia(p: RobotParams) -> tuple[float, float, float]:
-        """``(m_c, 1 / (m + k), 1 / (Jz + k a^2))`` of the class docstring for ``p``.
+    def inertia(self, m, Jz, Jw, paper_model: bool = False) -> tuple:  # noqa: N803
+        """``(m_c, 1 / (m + k), 1 / (Jz + k a^2))`` of the class docstring.
 
         Parameters
         ----------
-        p : RobotParams
-            The robot (``model_variant`` selects ``m_c``).
+        m, Jz, Jw : float or ndarray
+            Mass [kg], yaw and wheel inertia [kg m^2]; arrays for a batch.
+        paper_model : bool
+            The paper's eq. (10) (``m_c = 0``) instead of Newton-Euler.
 
         Returns
         -------
-        tuple of float
+        tuple
             ``m_c`` [kg], ``1 / (m + k)`` [1/kg] and ``1 / (Jz + k a^2)`` [1/(kg m^2)], the
-            arguments ``m_c, inv_mt, inv_jt`` of :meth:`rates`.
+            arguments ``m_c, inv_mt, inv_jt`` of :meth:`rates`. The denominators are floored
+            (1e-12 kg, 1e-15 kg m^2), so a fit that tries a zero inertia stays finite.
         """
-        k = 4.0 * p.Jw / p.r**2
-        m_c = 0.0 if p.model_variant == 1 else p.m
-        return m_c, 1.0 / (p.m + k), 1.0 / (p.Jz + k * p.a**2)
+        k = 4.0 * Jw / self.r**2
+        m_c = 0.0 * m if paper_model else m
+        return (m_c, 1.0 / np.maximum(m + k, 1e-12),
+                1.0 / np.maximum(Jz + k * self.a**2, 1e-15))
 
 
 def rotation(phi: float) -> np.ndarray:
@@ -571,8 +549,9 @@ def velocity_derivative(phi: float, v: np.ndarray, tau: np.ndarray, p: RobotPara
     """
     rot = rotation(phi)
     u = rot.T @ np.asarray(v, dtype=float)
-    udot = BodyDynamics(p.r, p.a).rates(u, np.asarray(tau, dtype=float),
-                                        *BodyDynamics.inertia(p), p.friction)
+    dynamics = BodyDynamics(p.r, p.a)
+    udot = dynamics.rates(u, np.asarray(tau, dtype=float),
+                          *dynamics.inertia(p.m, p.Jz, p.Jw, p.model_variant == 1), p.friction)
     return rot @ (udot + u[2] * np.array([-u[1], u[0], 0.0]))
 
 

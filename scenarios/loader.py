@@ -431,13 +431,13 @@ def describe_settings(scenario: Scenario) -> str:
     lines: list[str] = []
 
     def walk(model: Settings, prefix: str) -> None:
+        plain = model.model_dump(mode="json")
         for name, info in type(model).model_fields.items():
             value = getattr(model, name)
             if isinstance(value, Settings):
                 walk(value, f"{prefix}{name}.")
                 continue
-            plain = type(model).__pydantic_serializer__.to_python(model, mode="json")[name]
-            text = f"{prefix}{name} = {plain!r}"
+            text = f"{prefix}{name} = {plain[name]!r}"
             lines.append(f"{text:<48}  # {info.description}" if info.description else text)
 
     for section in SECTIONS:

@@ -17,7 +17,7 @@ def test_frictionless_torque_free_energy_is_conserved(make_plant, variant: int) 
     """0.5 v^T Mq v stays constant (the gyroscopic term does no work) over 60 s."""
     p = RobotParams(model_variant=variant, **FRICTIONLESS)
     plant = make_plant()
-    plant.initialize({**p.fmu_start_values(), "vx0": 0.8, "vy0": -0.5, "vphi0": 1.3,
+    plant.initialize({**p.values(), "vx0": 0.8, "vy0": -0.5, "vphi0": 1.3,
                       "phi0": 0.4})
     states = plant.run(np.tile(ZERO_INPUT, (600, 1)), T)
     energy = np.array([kinetic_energy(s, p) for s in states])
@@ -31,7 +31,7 @@ def test_equal_torques_from_rest_translate_along_x(make_plant) -> None:
     p = RobotParams(**FRICTIONLESS)
     tau = 0.7
     plant = make_plant()
-    plant.initialize(p.fmu_start_values())
+    plant.initialize(p.values())
     states = plant.run(np.tile([tau] * 4 + [0.0] * 3, (50, 1)), T)
     t = np.arange(51) * T
     a = 4 * tau / (p.r * (p.m + 4 * p.Jw / p.r**2))
@@ -51,7 +51,7 @@ def test_massless_wheels_keep_or_turn_the_world_velocity(make_plant, variant: in
     p = RobotParams(model_variant=variant, Jw=1e-8, **FRICTIONLESS)
     vphi, v0 = 1.0, np.array([0.5, 0.2])
     plant = make_plant()
-    plant.initialize({**p.fmu_start_values(), "vx0": v0[0], "vy0": v0[1], "vphi0": vphi})
+    plant.initialize({**p.values(), "vx0": v0[0], "vy0": v0[1], "vphi0": vphi})
     states = plant.run(np.tile(ZERO_INPUT, (50, 1)), T)
     t = np.arange(51) * T
     k = 4 * p.Jw / p.r**2
@@ -72,7 +72,7 @@ def test_massless_wheels_keep_or_turn_the_world_velocity(make_plant, variant: in
 def test_friction_brings_a_free_robot_to_rest(make_plant) -> None:
     p = RobotParams()
     plant = make_plant()
-    plant.initialize({**p.fmu_start_values(), "vx0": 0.5, "vy0": 0.1, "vphi0": 0.8})
+    plant.initialize({**p.values(), "vx0": 0.5, "vy0": 0.1, "vphi0": 0.8})
     states = plant.run(np.tile(ZERO_INPUT, (50, 1)), T)
     energy = np.array([kinetic_energy(s, p) for s in states])
     assert np.all(np.diff(energy) <= 0.0)

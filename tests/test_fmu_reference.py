@@ -37,7 +37,7 @@ def _reference(p: RobotParams, u: np.ndarray) -> np.ndarray:
 
 def _cs(make_plant, p: RobotParams, u: np.ndarray, h_max: float | None) -> np.ndarray:
     plant = make_plant()
-    params = {**p.fmu_start_values(), **START}
+    params = {**p.values(), **START}
     if h_max is not None:
         params["h_max"] = h_max
     plant.initialize(params)
@@ -93,7 +93,7 @@ def test_me_matches_cs_and_reference(fmu_path, make_plant, inputs, references) -
     p = _params(0)
     result = simulate_fmu(
         str(fmu_path), fmi_type="ModelExchange", solver="CVode", relative_tolerance=1e-10,
-        start_values={**p.fmu_start_values(), **START},
+        start_values={**p.values(), **START},
         input=signal, stop_time=times[-1], output_interval=T,
         output=list(STATE_NAMES),
     )
@@ -113,7 +113,7 @@ def test_derivatives_and_wheel_speeds_match_reference(make_plant, variant: int) 
     """ME fmi2GetDerivatives and the w1..w4 outputs equal reference.state_derivative, eq. (11)."""
     p = _params(variant)
     plant = make_plant(kind="me")
-    plant.initialize(p.fmu_start_values())
+    plant.initialize(p.values())
     plant.fmu.enterContinuousTimeMode()
     rng = np.random.default_rng(variant)
     nx = 10

@@ -105,7 +105,7 @@ def excitation_run():
     return times, tau, states
 
 
-TRUE_PLANT = [f"plant.{k}={v}" for k, v in TRUE.fmu_start_values().items()
+TRUE_PLANT = [f"plant.{k}={v}" for k, v in TRUE.values().items()
               if k in ("m", "Jz", "Jw", "D_theta", "fc1", "fc2", "fc3", "fc4")]
 NOISY_SENSORS = ["sensors.pose_noise=[0.001, 0.001, 0.002]", "sensors.encoder_counts=4096"]
 

@@ -32,12 +32,11 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, ClassVar
 
 import numpy as np
-from pydantic import BeforeValidator
 
-from controller.settings import NonNegative, Positive, Settings, Vector
+from controller.settings import NonNegative, Positive, Settings, Vector, broadcast
 from plant_fmu.reference import RobotParams, body_jacobian, rotation
 
 __all__ = [
@@ -68,17 +67,9 @@ class ObserverDiverged(RuntimeError):
         self.time_index = time_index
 
 
-def _gain(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        value = value.tolist()
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        return (value,) * 3
-    return value
-
-
-Gain = Annotated[Vector(Positive, 3), BeforeValidator(_gain)]
+Gain = Annotated[Vector(Positive, 3), broadcast(3)]
 """A diagonal observer gain: a number > 0 (all three entries) or 3 numbers > 0."""
-GainOrZero = Annotated[Vector(NonNegative, 3), BeforeValidator(_gain)]
+GainOrZero = Annotated[Vector(NonNegative, 3), broadcast(3)]
 """A diagonal gain that may be zero (a switched-off term)."""
 
 
