@@ -49,6 +49,33 @@ class StepResult:
     f_hat: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
+def measure_wheel_speeds(theta: np.ndarray, theta_prev: np.ndarray | None, w: np.ndarray,
+                         step: float, from_angles: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Wheel speeds as a controller sees them (:class:`Measurement`).
+
+    Parameters
+    ----------
+    theta : numpy.ndarray
+        (4,) wheel angles now [rad].
+    theta_prev : numpy.ndarray or None
+        (4,) wheel angles one step earlier; None at the first sample.
+    w : numpy.ndarray
+        (4,) wheel speeds as a tachometer reports them [rad/s].
+    step : float
+        Sampling time T [s].
+    from_angles : bool
+        Quantized encoders report speed only as an increment: use it for feedback too.
+
+    Returns
+    -------
+    wheel_speed, wheel_speed_avg : numpy.ndarray
+        The speed for state feedback and the average speed over the last step,
+        ``(theta - theta_prev) / T`` (``w`` at the first sample).
+    """
+    average = w if theta_prev is None else (theta - theta_prev) / step
+    return (average if from_angles else w), average
+
+
 def world_velocity(phi: float, w: np.ndarray, p: RobotParams) -> np.ndarray:
     """Wheel-driven world velocity ``v = R(phi) J_r w`` (eq. 1 and 3)."""
     return rotation(phi) @ body_jacobian(p.r, p.a) @ w

@@ -191,6 +191,59 @@ def cmd_identify(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export_controller(args: argparse.Namespace) -> int:
+    from mwmr.cosim import write_controller_fmu
+
+    scenario = _scenario(args, check=False)
+    out = _file_out(args.out, ".fmu")
+    size = write_controller_fmu(scenario, args.controller, _params(args, scenario), out)
+    print(f"wrote {out} ({size / 1e3:.0f} kB): {args.controller} on {scenario.source}, "
+          f"T = {scenario.simulation.step:g} s; it needs Python with mwmr installed where it runs")
+    return 0
+
+
+def cmd_export_system(args: argparse.Namespace) -> int:
+    from mwmr.cosim import write_system
+    from plant_fmu.build import fmu_path
+
+    scenario = _scenario(args, check=False)
+    out = _file_out(args.out, ".ssp")
+    if args.duration is not None and not args.duration > 0:
+        raise BadInput(f"--duration must be > 0, got {args.duration}")
+    size = write_system(scenario, args.controller, _params(args, scenario), out, fmu_path(),
+                        args.duration)
+    print(f"wrote {out} ({size / 1e3:.0f} kB): plant, {args.controller} controller and "
+          f"disturbance FMUs, step {scenario.simulation.step:g} s")
+    return 0
+
+
+def cmd_cosim(args: argparse.Namespace) -> int:
+    from mwmr.cosim import run_cosim
+
+    if args.duration is not None and not args.duration > 0:
+        raise BadInput(f"--duration must be > 0, got {args.duration}")
+    out = Path(args.out)
+    m = run_cosim(Path(args.ssp), out, duration=args.duration, real_time=args.real_time,
+                  progress=not args.quiet)
+    print(f"libcosim ran {args.ssp}: {m['steps']} steps, {m['triggers']} MPC solves, "
+          f"QP failures {m['qp_failures']}")
+    print("IAE  x {x:.3f}  y {y:.3f}  phi {phi:.3f}".format(**m["iae"]))
+    print(f"real-time factor {m['real_time_factor']:.2f}"
+          + (" (paced to the wall clock)" if args.real_time else " (as fast as it goes)")
+          + f"; wrote {out / 'log.csv'}, {out / 'metrics.json'}")
+    return 0
+
+
+def _file_out(text: str, suffix: str) -> Path:
+    """``--out`` of an export: a file name ending in ``suffix`` whose folder exists."""
+    out = Path(text)
+    if out.suffix.lower() != suffix:
+        raise BadInput(f"--out {out}: expected a file name ending in {suffix}")
+    if out.is_dir():
+        raise BadInput(f"--out {out}: is a folder; expected a file name ending in {suffix}")
+    return out
+
+
 def cmd_estimators(args: argparse.Namespace) -> int:
     from mwmr.estimators import estimator_study
 
@@ -304,6 +357,38 @@ def build_parser() -> argparse.ArgumentParser:
                    help="unit of theta1..theta4 and phi: rad (default), deg")
     p.set_defaults(func=cmd_identify)
 
+    def export_args(p: argparse.ArgumentParser, suffix: str) -> None:
+        p.add_argument("scenario", help="scenario TOML file, or a packaged name")
+        p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                       help="override a scenario key (repeatable)")
+        p.add_argument("--controller", default="smo-hetmpc", type=closed_loop_name,
+                       metavar="NAME", help="controller to export (default smo-hetmpc)")
+        p.add_argument("--params", help="parameter TOML for the controller's model")
+        p.add_argument("--out", required=True, help=f"the {suffix} file to write")
+
+    p = sub.add_parser("export-controller", help="the scenario's controller as an FMI 2.0 "
+                       "Co-Simulation FMU (needs Python + mwmr where it runs)")
+    export_args(p, ".fmu")
+    p.set_defaults(func=cmd_export_controller)
+
+    p = sub.add_parser("export-system", help="SSP 1.0 archive: plant FMU + controller FMU + "
+                       "disturbance FMU, connected, with the scenario's parameters")
+    export_args(p, ".ssp")
+    p.add_argument("--duration", type=float, help="stop time of the default experiment "
+                   "(default: the scenario's duration)")
+    p.set_defaults(func=cmd_export_system)
+
+    p = sub.add_parser("cosim", help="run an SSP archive in libcosim: log.csv, metrics.json "
+                       "as mwmr run writes them")
+    p.add_argument("ssp", help="SSP archive (from mwmr export-system)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--duration", type=float, help="simulated time [s] (default: the "
+                   "archive's stop time)")
+    p.add_argument("--real-time", action="store_true",
+                   help="pace the run to the wall clock and report the real-time factor")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_cosim)
+
     p = sub.add_parser("estimators", help="SMO vs ESO vs EKF study on a scenario")
     scenario_args(p)
     p.add_argument("--out", required=True, help="output folder")
@@ -316,6 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``mwmr`` console command."""
     args = build_parser().parse_args(argv)  # --help ends here, before any heavy import
+    from fmi_system.errors import CosimError, SspError, StepRefused
     from identification.data import IdentificationError
     from mwmr.budget import BudgetError
     from mwmr.master import RunError
@@ -327,10 +413,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (BadInput, ScenarioError, IdentificationError, ParamsError, OutputError,
-            BudgetError, UnicodeDecodeError) as exc:
+            BudgetError, SspError, StepRefused, UnicodeDecodeError) as exc:
         print(f"mwmr: error: {exc}", file=sys.stderr)
         return 2
-    except (RunError, BuildError) as exc:
+    except (RunError, BuildError, CosimError) as exc:
         print(f"mwmr: {exc}", file=sys.stderr)
         return 1
     except BrokenPipeError:  # e.g. `mwmr info | head`: the reader left; end quietly

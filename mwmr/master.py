@@ -22,7 +22,7 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from controller.compose import Measurement, build_controller
+from controller.compose import Measurement, build_controller, measure_wheel_speeds
 from controller.metrics import compute_metrics
 from controller.names import OPEN_LOOP
 from mwmr.plots import RUN_FIGURES, all_figures
@@ -84,10 +84,9 @@ class Sensors:
         theta = outputs[10:14]
         if self.resolution:
             theta = np.round(theta / self.resolution) * self.resolution
-        avg = w if self._theta_prev is None else (theta - self._theta_prev) / self.step
+        speed, avg = measure_wheel_speeds(theta, self._theta_prev, w, self.step,
+                                          from_angles=bool(self.resolution))
         self._theta_prev = theta
-        # Quantized encoders give speed only as an increment; ideal ones report w directly.
-        speed = avg if self.resolution else w
         return Measurement(pose=pose, theta=theta, wheel_speed=speed, wheel_speed_avg=avg)
 
 
@@ -185,7 +184,7 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
     try:
         with (threadpool_limits(limits=1, user_api="blas"),
               open(log_file, "wb", buffering=0) as fh):
-            rows = _RowWriter(fh)
+            rows = RowWriter(fh)
             try:
                 rows.write(LOG_COLUMNS)
                 for k in tqdm(range(steps), desc=f"{controller}", unit="step", delay=2.0,
@@ -237,7 +236,7 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
     return RunResult(log=log, metrics=metrics)
 
 
-class _RowWriter:
+class RowWriter:
     """CSV rows onto an unbuffered file, one write per row: a row reaches the file system at
     once (an interrupted run leaves a readable log), and a refused or short write is cut back
     to the last whole row (:meth:`cut`)."""
