@@ -24,6 +24,10 @@ def controller_name(text: str) -> str:
 
 def closed_loop_name(text: str) -> str:
     """argparse type: a closed-loop controller name (OBSERVER-TRIGGER or TRIGGER)."""
+    if text == OPEN_LOOP:
+        raise argparse.ArgumentTypeError(
+            f"{OPEN_LOOP} plays the scenario's torques; this command needs a closed-loop "
+            f"controller such as {', '.join(PAPER_CONTROLLERS)}")
     try:
         parse_controller(text)
     except ValueError as exc:

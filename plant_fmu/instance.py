@@ -39,8 +39,9 @@ def recording_callbacks(messages: list[tuple[int, str, str]]) -> fmi2CallbackFun
     """
 
     def logger(_env, _name, status, category, message) -> None:
-        text = message.decode("utf-8", "replace").replace("%%", "%")
-        messages.append((status, category.decode(), text))
+        text = (message or b"").decode("utf-8", "replace").replace("%%", "%")
+        # pythonfmu passes no category (NULL) for the messages of a failed instantiation
+        messages.append((status, (category or b"").decode("utf-8", "replace"), text))
 
     callbacks = fmi2CallbackFunctions()
     callbacks.logger = fmi2CallbackLoggerTYPE(logger)
