@@ -313,3 +313,13 @@ def test_export_commands_write_whole_files_and_refuse_bad_out(tmp_path, capsys):
                  "--set", "controller.horizon=0"]) == 2
     assert "controller.horizon" in capsys.readouterr().err
     assert not (tmp_path / "x.ssp").exists()
+
+
+def test_cosim_real_time_paces_the_run_to_the_wall_clock(ssp, tmp_path):
+    """Free-running, the loop runs about 20x faster than real time on this machine; paced,
+    1 s of simulated time takes about 1 s."""
+    assert main(["cosim", str(ssp), "--out", str(tmp_path / "rt"), "--quiet", "--real-time",
+                 "--duration", "1"]) == 0
+    metrics = json.loads((tmp_path / "rt" / "metrics.json").read_text())
+    assert metrics["real_time"] is True and metrics["steps"] == 10
+    assert 0.3 < metrics["real_time_factor"] < 1.5
