@@ -135,7 +135,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     scenario = _scenario(args)
     montecarlo(scenario, _study_folder(args.out), trials=args.trials,
                controllers=args.controllers or list(PAPER_CONTROLLERS), workers=args.workers,
-               scheduler=args.scheduler, progress=not args.quiet)
+               scheduler=args.scheduler, progress=not args.quiet, resume=args.resume)
     return 0
 
 
@@ -326,6 +326,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"default: {' '.join(PAPER_CONTROLLERS)}")
     workers_arg(p)
     p.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the finished trials of an interrupted study in --out and run "
+                   "the rest (same scenario, trials and controllers)")
     p.set_defaults(func=cmd_montecarlo)
 
     p = sub.add_parser("pareto", help="solves against tracking per controller, over its "
@@ -409,6 +412,7 @@ def main(argv: list[str] | None = None) -> int:
     from identification.data import IdentificationError
     from mwmr.budget import BudgetError
     from mwmr.master import RunError
+    from mwmr.parallel import SchedulerError
     from mwmr.params import ParamsError
     from mwmr.runfolder import OutputError
     from plant_fmu.build import BuildError
@@ -417,7 +421,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (BadInput, ScenarioError, IdentificationError, ParamsError, OutputError,
-            BudgetError, SspError, StepRefused, UnicodeDecodeError) as exc:
+            BudgetError, SchedulerError, SspError, StepRefused, UnicodeDecodeError) as exc:
         print(f"mwmr: error: {exc}", file=sys.stderr)
         return 2
     except (RunError, BuildError, CosimError) as exc:

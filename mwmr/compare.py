@@ -9,7 +9,8 @@ import pandas as pd
 from controller.names import PAPER_CONTROLLERS
 from mwmr.master import RunError
 from mwmr.parallel import Job, run_many
-from mwmr.plots import all_figures
+from mwmr.plots import RUN_FIGURES, all_figures
+from mwmr.runfolder import run_folder
 from plant_fmu.files import write_atomic, write_json_atomic
 from plant_fmu.reference import RobotParams
 
@@ -76,6 +77,10 @@ def format_table1(table: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+COMPARE_OUTPUTS = ("summary.json", "table1.csv", *RUN_FIGURES)
+"""What ``compare`` writes at the top of its folder (an earlier study's are removed first)."""
+
+
 def compare(
     scenario,
     out_dir: Path,
@@ -112,21 +117,25 @@ def compare(
     ------
     RunError
         If any controller's run failed (all the failures in one message).
+    mwmr.runfolder.OutputError
+        ``out_dir`` is busy (another study or run holds it) or unusable.
     """
     out_dir = Path(out_dir)
     names = list(controllers or PAPER_CONTROLLERS)
-    results = run_many([Job(scenario, n, out_dir / n, params) for n in names],
-                       workers=workers, progress=progress, keep_logs=True, desc="controllers")
-    failed = {n: r["error"] for n, r in zip(names, results, strict=True) if r["error"]}
-    if failed:
-        raise RunError("; ".join(f"{n}: {e}" for n, e in failed.items()))
-    logs = {n: r["log"] for n, r in zip(names, results, strict=True)}
-    metrics = {n: r["metrics"] for n, r in zip(names, results, strict=True)}
-    table = table1(metrics)
-    write_json_atomic(out_dir / "summary.json", {"scenario": str(scenario.source),
-                                                 "controllers": metrics})
-    write_atomic(out_dir / "table1.csv", lambda tmp: table.to_csv(tmp))
-    figures = all_figures(logs, out_dir)
+    with run_folder(out_dir, COMPARE_OUTPUTS):
+        results = run_many([Job(scenario, n, out_dir / n, params) for n in names],
+                           workers=workers, progress=progress, keep_logs=True,
+                           desc="controllers")
+        failed = {n: r["error"] for n, r in zip(names, results, strict=True) if r["error"]}
+        if failed:
+            raise RunError("; ".join(f"{n}: {e}" for n, e in failed.items()))
+        logs = {n: r["log"] for n, r in zip(names, results, strict=True)}
+        metrics = {n: r["metrics"] for n, r in zip(names, results, strict=True)}
+        table = table1(metrics)
+        write_json_atomic(out_dir / "summary.json", {"scenario": str(scenario.source),
+                                                     "controllers": metrics})
+        write_atomic(out_dir / "table1.csv", lambda tmp: table.to_csv(tmp))
+        figures = all_figures(logs, out_dir)
     print(format_table1(table))
     print(f"wrote {out_dir / 'summary.json'}, {out_dir / 'table1.csv'}, "
           + ", ".join(p.name for p in figures))

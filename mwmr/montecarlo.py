@@ -6,6 +6,7 @@ Trial i = 1..N starts at x = x0 + 0.01 i m with the scenario's disturbance scale
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,9 @@ from scipy import stats
 
 from controller.names import PAPER_CONTROLLERS
 from mwmr import plots
+from mwmr.master import RowWriter
 from mwmr.parallel import Job, run_many
+from mwmr.runfolder import OutputError, run_folder
 from plant_fmu.files import write_atomic, write_json_atomic
 
 
@@ -88,27 +91,38 @@ def mean_ci95(values: np.ndarray) -> dict:
     return {"mean": mean, "ci95": [mean - half, mean + half]}
 
 
-def summarize(rows: pd.DataFrame) -> dict:
+def summarize(rows: pd.DataFrame, names: list[str]) -> dict:
     """The summary.json of docs/design.md §5a from the trial rows.
 
     Parameters
     ----------
     rows : pandas.DataFrame
-        Rows of :func:`trial_row` without errors.
+        Rows of :func:`trial_row`, failed ones included (with an ``error``).
+    names : list of str
+        The study's controllers, in order.
 
     Returns
     -------
     dict
-        Controller -> ``triggers``, ``iae`` and ``ise`` per axis, each from
-        :func:`mean_ci95`.
+        Controller -> ``trials_ok``, ``trials_failed`` and ``triggers``, ``iae`` and ``ise``
+        per axis, each from :func:`mean_ci95` over the successful trials (None when every
+        trial of the controller failed).
     """
+    failed = rows["error"].notna() if "error" in rows else pd.Series(False, index=rows.index)
     summary = {}
-    for name, group in rows.groupby("controller", sort=False):
-        summary[name] = {
-            "triggers": mean_ci95(group["triggers"]),
-            "iae": {a: mean_ci95(group[f"iae_{a}"]) for a in ("x", "y", "phi")},
-            "ise": {a: mean_ci95(group[f"ise_{a}"]) for a in ("x", "y", "phi")},
-        }
+    for name in names:
+        mine = rows["controller"] == name
+        group = rows[mine & ~failed]
+        entry: dict = {"trials_ok": int(len(group)), "trials_failed": int((mine & failed).sum())}
+        if len(group):
+            entry.update(
+                triggers=mean_ci95(group["triggers"]),
+                iae={a: mean_ci95(group[f"iae_{a}"]) for a in ("x", "y", "phi")},
+                ise={a: mean_ci95(group[f"ise_{a}"]) for a in ("x", "y", "phi")},
+            )
+        else:
+            entry.update(triggers=None, iae=None, ise=None)
+        summary[name] = entry
     return summary
 
 
@@ -133,11 +147,40 @@ def format_table2(summary: dict) -> str:
 
     lines = [f"{'method':<12}{'axis':<5}{'M-TT [CI]':<28}{'M-IAE [CI]':<28}{'M-ISE [CI]'}"]
     for name, s in summary.items():
+        if s["triggers"] is None:
+            lines.append(f"{name:<12}every one of its {s['trials_failed']} trials failed")
+            continue
         for j, axis in enumerate(("x", "y")):
             tt = cell(s["triggers"], ".1f") if j == 0 else ""
             lines.append(f"{name if j == 0 else '':<12}{axis:<5}{tt:<28}"
                          f"{cell(s['iae'][axis], '.3f'):<28}{cell(s['ise'][axis], '.4f')}")
     return "\n".join(lines)
+
+
+TRIAL_COLUMNS = ["controller", "trial", "triggers", "qp_failures", "wall_s",
+                 *(f"{k}_{a}" for k in ("iae", "ise") for a in ("x", "y", "phi")), "error"]
+"""Columns of ``trials.csv``, one row per (controller, trial)."""
+STUDY_FILE = "study.json"
+"""What a study folder holds a study of (scenario, trials, controllers), for ``--resume``."""
+MC_OUTPUTS = ("summary.json", "fig7_montecarlo.png")
+
+
+def _finished(out_dir: Path, study: dict) -> pd.DataFrame:
+    """The successful trials an earlier run of the same study left in ``out_dir``."""
+    try:
+        earlier = json.loads((out_dir / STUDY_FILE).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise OutputError(f"{out_dir}: --resume: no readable {STUDY_FILE} of an earlier "
+                          f"study ({exc})") from None
+    if earlier != study:
+        changed = [k for k in study if earlier.get(k) != study[k]]
+        raise OutputError(f"{out_dir}: --resume: the folder holds a study with another "
+                          f"{', '.join(changed)}; use another --out or the same arguments")
+    try:
+        rows = pd.read_csv(out_dir / "trials.csv")
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError):
+        return pd.DataFrame(columns=TRIAL_COLUMNS)
+    return rows[rows["error"].isna()].drop_duplicates(["controller", "trial"], keep="last")
 
 
 def montecarlo(
@@ -148,11 +191,16 @@ def montecarlo(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: bool = True,
+    resume: bool = False,
 ) -> dict:
-    """Run the repeated trials; write ``summary.json``, ``trials.csv``, ``fig7_montecarlo.png``.
+    """Run the repeated trials; write ``trials.csv``, ``summary.json``, ``fig7_montecarlo.png``.
 
-    Trials that end in an FMU error are listed in ``trials.csv`` with their message and left
-    out of the statistics (the count is printed).
+    The study folder is one unit (:func:`mwmr.runfolder.run_folder`): locked while the study
+    runs. ``trials.csv`` grows by one flushed row as each trial arrives, so an interrupted or
+    failed study keeps what finished, and ``resume`` runs only the trials it lacks. At the end
+    it is rewritten whole, sorted; then ``summary.json`` and the figure. Trials that fail (an
+    FMU error, a worker that died more often than Dask retries) are listed with their message
+    and left out of the statistics.
 
     Parameters
     ----------
@@ -170,27 +218,65 @@ def montecarlo(
         Address of an existing Dask scheduler.
     progress : bool
         Show a progress bar.
+    resume : bool
+        Keep the successful trials of an earlier, unfinished run of the same study in
+        ``out_dir`` and run the others.
 
     Returns
     -------
     dict
         The summary (:func:`summarize`).
+
+    Raises
+    ------
+    mwmr.runfolder.OutputError
+        ``out_dir`` is busy or unusable, or ``resume`` finds another study there.
     """
     out_dir = Path(out_dir)
     names = controllers or list(PAPER_CONTROLLERS)
-    tasks = [(name, i) for name in names for i in range(1, trials + 1)]
-    jobs = [Job(trial_scenario(scenario, i), name) for name, i in tasks]
-    results = run_many(jobs, workers=workers, scheduler=scheduler, progress=progress,
-                       desc="trials")
-    rows = pd.DataFrame([trial_row(name, i, r) for (name, i), r in zip(tasks, results,
-                                                                       strict=True)])
-    good = rows[rows["error"].isna()] if "error" in rows else rows
-    summary = summarize(good)
-    write_atomic(out_dir / "trials.csv", lambda tmp: rows.to_csv(tmp, index=False))
-    write_json_atomic(out_dir / "summary.json", summary)
-    fig = plots.save(plots.montecarlo(good), out_dir / "fig7_montecarlo.png")
+    study = {"scenario": scenario.to_dict(), "trials": trials, "controllers": names}
+    clear = MC_OUTPUTS if resume else (*MC_OUTPUTS, "trials.csv", STUDY_FILE)
+    with run_folder(out_dir, clear):
+        done = _finished(out_dir, study) if resume else pd.DataFrame(columns=TRIAL_COLUMNS)
+        if not resume:
+            write_json_atomic(out_dir / STUDY_FILE, study)
+        have = set(zip(done["controller"], done["trial"].astype(int), strict=True))
+        tasks = [(name, i) for name in names for i in range(1, trials + 1)
+                 if (name, i) not in have]
+        jobs = [Job(trial_scenario(scenario, i), name) for name, i in tasks]
+        with open(out_dir / "trials.csv", "wb", buffering=0) as fh:
+            writer = RowWriter(fh)
+            writer.write(TRIAL_COLUMNS)
+            for row in done.to_dict("records"):
+                writer.write([_cell(row.get(c)) for c in TRIAL_COLUMNS])
+
+            def arrived(k: int, result: dict) -> None:
+                row = trial_row(*tasks[k], result)
+                writer.write([_cell(row.get(c)) for c in TRIAL_COLUMNS])
+
+            run_many(jobs, workers=workers, scheduler=scheduler, progress=progress,
+                     desc="trials", on_result=arrived)
+        rows = pd.read_csv(out_dir / "trials.csv")
+        order = {n: j for j, n in enumerate(names)}
+        rows = rows.sort_values(["controller", "trial"], key=lambda c: c.map(order)
+                                if c.name == "controller" else c, kind="stable")
+        summary = summarize(rows, names)
+        good = rows[rows["error"].isna()]
+        write_atomic(out_dir / "trials.csv", lambda tmp: rows.to_csv(tmp, index=False))
+        write_json_atomic(out_dir / "summary.json", summary)
+        fig = plots.save(plots.montecarlo(good, names), out_dir / "fig7_montecarlo.png")
     print(format_table2(summary))
     if len(good) < len(rows):
-        print(f"{len(rows) - len(good)} trial(s) failed; see {out_dir / 'trials.csv'}")
+        print(f"{len(rows) - len(good)} trial(s) failed; see {out_dir / 'trials.csv'} "
+              "(--resume runs them again)")
+    if resume:
+        print(f"kept {len(done)} finished trial(s) of the earlier run")
     print(f"wrote {out_dir / 'summary.json'}, {out_dir / 'trials.csv'}, {fig.name}")
     return summary
+
+
+def _cell(value) -> str:
+    """A trials.csv cell: empty for a missing value, full precision for a number."""
+    if value is None or (isinstance(value, float) and np.isnan(value)):
+        return ""
+    return repr(value) if isinstance(value, float) else str(value)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -112,8 +113,28 @@ def run_job(scenario_data: dict, controller: str, out_dir: str | None,
     return {"metrics": result.metrics, "log": result.log if keep_log else None, "error": None}
 
 
+CONNECT_TIMEOUT_S = 5
+"""How long to try reaching a ``--scheduler`` before giving up [s]."""
+
+
+class SchedulerError(Exception):
+    """The Dask scheduler given by ``--scheduler`` cannot be reached (exit status 2)."""
+
+
+def _lost(exc: BaseException) -> dict:
+    """The result of a job whose worker died more often than Dask allows."""
+    import dask
+
+    allowed = dask.config.get("distributed.scheduler.allowed-failures")
+    return {"metrics": None, "log": None,
+            "error": f"its worker died {allowed + 1} time(s) while running it (Dask retries a "
+                     f"job {allowed} times: distributed.scheduler.allowed-failures); {exc}"}
+
+
 def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None = None,
-             progress: bool = True, keep_logs: bool = False, desc: str = "runs") -> list[dict]:
+             progress: bool = True, keep_logs: bool = False, desc: str = "runs",
+             on_result: Callable[[int, dict], None] | None = None,
+             task: Callable[..., dict] = run_job) -> list[dict]:
     """Run ``jobs``; returns their results in the order of ``jobs``.
 
     Parameters
@@ -131,37 +152,68 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
         Return each run's log.
     desc : str
         Label of the progress bar.
+    on_result : callable, optional
+        Called as ``on_result(i, result)`` in this process as soon as job ``i``'s result
+        arrives (in the order they finish), so a caller can write it at once.
+    task : callable, optional
+        What each job runs, with :func:`run_job`'s arguments and result (the extension point
+        for a different kind of run; default :func:`run_job`).
 
     Returns
     -------
     list of dict
-        The results of :func:`run_job`.
+        The results of ``task``. A job whose Dask worker died more often than
+        ``distributed.scheduler.allowed-failures`` allows (default 3 retries) gets an
+        ``error`` saying so instead of ending the whole study.
+
+    Raises
+    ------
+    SchedulerError
+        ``scheduler`` cannot be reached.
     """
     fmu = fmu_path()  # build once, before any worker needs it
     args = [(j.scenario.to_dict(), j.controller, str(j.out_dir) if j.out_dir else None,
              j.params, keep_logs) for j in jobs]
     workers = workers or os.cpu_count() or 1
+    results: list[dict | None] = [None] * len(jobs)
+
+    def arrived(i: int, result: dict) -> None:
+        results[i] = result
+        if on_result is not None:
+            on_result(i, result)
+        bar.update()
+
     bar = tqdm(total=len(jobs), desc=desc, unit="run", disable=not progress)
     try:
         if scheduler is None and (workers == 1 or len(jobs) == 1):
-            results = []
-            for a in args:
-                results.append(run_job(*a[:4], str(fmu), a[4]))
-                bar.update()
+            for i, a in enumerate(args):
+                arrived(i, task(*a[:4], str(fmu), a[4]))
             return results
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import Client, KilledWorker, LocalCluster, as_completed
 
         cluster = None
         if scheduler is None:
             cluster = LocalCluster(n_workers=min(workers, len(jobs)), threads_per_worker=1,
                                    processes=True, dashboard_address=":0")
-        client = Client(scheduler or cluster)
         try:
-            plant = client.scatter(PlantFMU.read(fmu), broadcast=True, hash=False)
-            futures = [client.submit(run_job, *a[:4], plant, a[4], pure=False) for a in args]
-            for _ in as_completed(futures):
-                bar.update()
-            return client.gather(futures)
+            client = Client(scheduler or cluster, timeout=CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError) as exc:
+            if cluster is not None:
+                cluster.close()
+            raise SchedulerError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+        try:
+            # The FMU's bytes go with each job (41 kB): a job depends on nothing a worker
+            # holds, so a worker that dies loses no other job's inputs.
+            plant = PlantFMU.read(fmu)
+            futures = {client.submit(task, *a[:4], plant, a[4], pure=False): i
+                       for i, a in enumerate(args)}
+            for future in as_completed(futures):
+                try:
+                    result = future.result()
+                except KilledWorker as exc:
+                    result = _lost(exc)
+                arrived(futures[future], result)
+            return results
         finally:
             client.close()
             if cluster is not None:

@@ -246,13 +246,16 @@ def all_figures(runs: dict[str, pd.DataFrame], out_dir: Path) -> list[Path]:
     return [save(make(runs), out_dir / name) for name, make in figures.items()]
 
 
-def montecarlo(rows: pd.DataFrame) -> Figure:
+def montecarlo(rows: pd.DataFrame, names: list[str]) -> Figure:
     """Fig. 7: IAE and ISE per axis across the trials, one box per controller.
 
     Parameters
     ----------
     rows : pandas.DataFrame
-        Trial rows with ``controller`` and ``iae_*``, ``ise_*`` per axis.
+        Successful trial rows with ``controller`` and ``iae_*``, ``ise_*`` per axis.
+    names : list of str
+        The controllers, in order; one without rows (every trial failed) gets an empty
+        place labelled "failed".
 
     Returns
     -------
@@ -260,12 +263,14 @@ def montecarlo(rows: pd.DataFrame) -> Figure:
     """
     fig = Figure(figsize=(11, 6))
     axes = fig.subplots(2, 3)
-    names = list(dict.fromkeys(rows["controller"]))
+    counts = rows["controller"].value_counts()
+    labels = [n if counts.get(n, 0) else f"{n}\n(failed)" for n in names]
     for col, axis in enumerate(("x", "y", "phi")):
         for row_i, kind in enumerate(("iae", "ise")):
             ax = axes[row_i, col]
-            data = [rows.loc[rows.controller == n, f"{kind}_{axis}"] for n in names]
-            ax.boxplot(data, tick_labels=names)
+            data = [rows.loc[rows.controller == n, f"{kind}_{axis}"].to_numpy(dtype=float)
+                    for n in names]
+            ax.boxplot(data, tick_labels=labels)
             ax.set_title(f"{kind.upper()} {axis}")
             ax.tick_params(axis="x", rotation=45, labelsize=7)
             ax.grid(alpha=0.3)

@@ -111,7 +111,8 @@ def test_montecarlo_dask_equals_serial(tmp_path):
     saved = json.loads((tmp_path / "dask" / "summary.json").read_text())
     assert saved == serial
     s = saved["smo-hetmpc"]
-    assert set(s) == {"triggers", "iae", "ise"}
+    assert set(s) == {"trials_ok", "trials_failed", "triggers", "iae", "ise"}
+    assert s["trials_ok"] == 3 and s["trials_failed"] == 0
     assert set(s["iae"]) == {"x", "y", "phi"}
     trials = pd.read_csv(tmp_path / "dask" / "trials.csv")
     assert len(trials) == 6 and set(trials.trial) == {1, 2, 3}

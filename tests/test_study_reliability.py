@@ -1,0 +1,124 @@
+"""Studies keep finished work (docs/design.md §5.5): trials.csv grows as trials arrive, an
+interrupted study resumes, worker deaths are bounded per trial, a controller whose every trial
+fails still gets its place in the summary and the figure, an unreachable scheduler is one
+line."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import cloudpickle
+import dask
+import pandas as pd
+import pytest
+
+from mwmr.cli import main
+from mwmr.montecarlo import montecarlo
+from mwmr.parallel import Job, run_job, run_many
+from scenarios import load_scenario
+
+cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers get kill_mpc itself
+
+
+def test_interrupted_study_keeps_its_trials_and_resume_finishes_it(tmp_path):
+    out = tmp_path / "mc"
+    argv = [sys.executable, "-m", "mwmr.cli", "montecarlo", "lemniscate", "--trials", "6",
+            "--controllers", "smo-hetmpc", "--workers", "1", "--quiet", "--out", str(out),
+            "--set", "simulation.duration=20"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        trials = out / "trials.csv"
+        if trials.exists() and len(trials.read_text().splitlines()) >= 3:  # header + 2 trials
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    kept = pd.read_csv(out / "trials.csv")
+    assert 2 <= len(kept) < 6 and kept["error"].isna().all()
+    assert not (out / "summary.json").exists()
+
+    resume = subprocess.run([*argv, "--resume"], capture_output=True, text=True, timeout=180)
+    assert resume.returncode == 0, resume.stderr
+    assert f"kept {len(kept)} finished trial(s)" in resume.stdout
+    final = pd.read_csv(out / "trials.csv")
+    assert final["trial"].tolist() == [1, 2, 3, 4, 5, 6]
+    pd.testing.assert_frame_equal(final.drop(columns="wall_s").iloc[:len(kept)],
+                                  kept.drop(columns="wall_s"))
+    fresh = montecarlo(load_scenario("lemniscate", ["simulation.duration=20"]),
+                       tmp_path / "fresh", trials=6, controllers=["smo-hetmpc"], workers=1,
+                       progress=False)
+    assert json.loads((out / "summary.json").read_text()) == json.loads(json.dumps(fresh))
+
+
+def test_resume_refuses_a_folder_of_another_study(tmp_path, capsys):
+    args = ["montecarlo", "lemniscate", "--trials", "1", "--controllers", "mpc", "--workers",
+            "1", "--quiet", "--out", str(tmp_path), "--set", "simulation.duration=0.5"]
+    assert main(args) == 0
+    capsys.readouterr()
+    assert main([*args, "--set", "simulation.seed=3", "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "holds a study with another scenario" in err and len(err.splitlines()) == 1
+
+
+def kill_mpc(scenario_data, controller, out_dir, params, fmu, keep_log):
+    """A job that kills its worker process whenever it runs the periodic MPC."""
+    if controller == "mpc":
+        os._exit(1)
+    return run_job(scenario_data, controller, out_dir, params, fmu, keep_log)
+
+
+def test_a_job_that_keeps_killing_its_worker_fails_alone(tmp_path):
+    scenario = load_scenario("lemniscate", ["simulation.duration=1"])
+    seen = []
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        results = run_many([Job(scenario, "smo-hetmpc"), Job(scenario, "mpc"),
+                            Job(scenario, "hetmpc")], workers=2, progress=False,
+                           on_result=lambda i, r: seen.append(i), task=kill_mpc)
+    assert sorted(seen) == [0, 1, 2]
+    assert results[1]["metrics"] is None
+    assert "its worker died 1 time(s)" in results[1]["error"]
+    assert "allowed-failures" in results[1]["error"]
+    for good in (results[0], results[2]):
+        assert good["error"] is None and good["metrics"]["steps"] == 10
+
+
+def test_every_trial_failing_still_gives_a_summary_and_a_figure(tmp_path, capsys):
+    out = tmp_path / "mc"
+    assert main(["montecarlo", "lemniscate", "--trials", "2", "--controllers", "mpc",
+                 "--workers", "1", "--quiet", "--out", str(out), "--set",
+                 "simulation.duration=0.5", "--set", "controller.solver=CLARABEL", "--set",
+                 "controller.Q=[1e300,1e300,1e300,1,1,1]"]) == 0
+    text = capsys.readouterr().out
+    assert "every one of its 2 trials failed" in text
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary == {"mpc": {"trials_ok": 0, "trials_failed": 2, "triggers": None,
+                               "iae": None, "ise": None}}
+    rows = pd.read_csv(out / "trials.csv")
+    assert rows["error"].str.contains("MPC solves failed").all()
+    assert (out / "fig7_montecarlo.png").stat().st_size > 1000
+
+
+def test_unreachable_scheduler_is_one_line(tmp_path, capsys):
+    assert main(["montecarlo", "lemniscate", "--trials", "1", "--quiet", "--out",
+                 str(tmp_path), "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("mwmr: error: --scheduler tcp://127.0.0.1:9: cannot connect")
+    assert len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("study", [["compare"], ["montecarlo", "--trials", "1"]])
+def test_a_second_study_into_a_busy_folder_is_refused(tmp_path, study):
+    from mwmr.runfolder import run_folder
+
+    with run_folder(tmp_path, ()):
+        out = subprocess.run([sys.executable, "-m", "mwmr.cli", *study, "lemniscate",
+                              "--quiet", "--out", str(tmp_path)], capture_output=True,
+                             text=True, timeout=60)
+    assert out.returncode == 2 and "in use by another run" in out.stderr
