@@ -407,6 +407,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``mwmr`` console command."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # also during the imports at start-up
+        print("mwmr: interrupted; logs written so far are on disk", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)  # --help ends here, before any heavy import
     from fmi_system.errors import CosimError, SspError, StepRefused
     from identification.data import IdentificationError
@@ -415,13 +423,14 @@ def main(argv: list[str] | None = None) -> int:
     from mwmr.parallel import SchedulerError
     from mwmr.params import ParamsError
     from mwmr.runfolder import OutputError
-    from plant_fmu.build import BuildError
+    from plant_fmu.build import BuildError, CacheError
     from scenarios.loader import ScenarioError
 
     try:
         return args.func(args)
     except (BadInput, ScenarioError, IdentificationError, ParamsError, OutputError,
-            BudgetError, SchedulerError, SspError, StepRefused, UnicodeDecodeError) as exc:
+            BudgetError, CacheError, SchedulerError, SspError, StepRefused,
+            UnicodeDecodeError) as exc:
         print(f"mwmr: error: {exc}", file=sys.stderr)
         return 2
     except (RunError, BuildError, CosimError) as exc:
@@ -430,9 +439,6 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # e.g. `mwmr info | head`: the reader left; end quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except KeyboardInterrupt:
-        print("mwmr: interrupted; logs written so far are on disk", file=sys.stderr)
-        return 130
     except RecursionError:
         print("mwmr: error: input nested too deeply", file=sys.stderr)
         return 2

@@ -75,6 +75,10 @@ def fmi_platform() -> tuple[str, str]:
     return f"linux{bits}", ".so"
 
 
+class CacheError(ValueError):
+    """``$MWMR_CACHE`` (or the default cache) is not a usable folder (exit status 2)."""
+
+
 def cache_dir() -> Path:
     """Where built FMUs are kept: ``$MWMR_CACHE`` or ``~/.cache/mwmr``.
 
@@ -82,9 +86,18 @@ def cache_dir() -> Path:
     -------
     Path
         The cache folder (``~`` expanded; it need not exist yet).
+
+    Raises
+    ------
+    CacheError
+        The path exists and is not a folder.
     """
     env = os.environ.get("MWMR_CACHE")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "mwmr"
+    path = Path(env).expanduser() if env else Path.home() / ".cache" / "mwmr"
+    if path.exists() and not path.is_dir():
+        name = f"MWMR_CACHE={env}" if env else str(path)
+        raise CacheError(f"{name}: the FMU cache must be a folder, and this is a file")
+    return path
 
 
 def _source_files() -> list[Path]:

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -171,3 +173,27 @@ def test_a_study_into_a_file_is_refused_before_it_runs(tmp_path, capsys, command
     err = capsys.readouterr().err
     assert code == 2 and "exists and is not a folder" in err and err.count("\n") == 1
     assert target.read_text() == "keep me"
+
+
+def test_mwmr_cache_that_is_a_file_is_one_line_exit_2(tmp_path):
+    cache = tmp_path / "cache"
+    cache.write_text("not a folder")
+    out = subprocess.run([sys.executable, "-m", "mwmr.cli", "run", "lemniscate", "--out",
+                          str(tmp_path / "r"), "--quiet"], capture_output=True, text=True,
+                         env={**os.environ, "MWMR_CACHE": str(cache)}, timeout=120)
+    assert out.returncode == 2
+    assert out.stderr.strip() == (f"mwmr: error: MWMR_CACHE={cache}: the FMU cache must be a "
+                                  "folder, and this is a file")
+
+
+def test_ctrl_c_during_start_up_is_one_line(tmp_path):
+    """SIGINT while the console command is still importing its numerical packages (about
+    1.5 s after it starts; before its first line runs, Python's own start-up answers)."""
+    mwmr = Path(sys.executable).with_name("mwmr")
+    proc = subprocess.Popen([str(mwmr), "run", "lemniscate", "--out", str(tmp_path / "r"),
+                             "--quiet"], stderr=subprocess.PIPE, text=True)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert "Traceback" not in err and err.strip().startswith("mwmr: interrupted")
