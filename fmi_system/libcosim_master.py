@@ -142,7 +142,7 @@ def run_system(system: System, duration: float, real_time: bool = False,
         ok = execution.simulate_until(steps * step_ns)
         outcome["ok"] = ok
         if not ok:
-            outcome["error"] = get_last_error_message()
+            outcome["error"] = " ".join(get_last_error_message().split())
 
     wall0 = time.perf_counter()
     worker = threading.Thread(target=simulate, name="libcosim", daemon=True)

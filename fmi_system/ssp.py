@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree import ElementTree
 
-from fmi_system.errors import SspError
+from fmi_system.errors import SspError, StepRefused
 from fmi_system.export import CONTROLLER, SSD_NS
-from fmi_system.runtime import CONFIG_FILE
+from fmi_system.runtime import CONFIG_FILE, robot_from_values
 from scenarios.loader import Scenario, ScenarioError
 
 SSD = "SystemStructure.ssd"
@@ -30,7 +30,8 @@ class Component:
     name: str
     source: str
     connectors: dict[str, str] = field(default_factory=dict)
-    parameters: dict[str, float] = field(default_factory=dict)
+    parameters: dict[str, ElementTree.Element] = field(default_factory=dict)
+    """The bound parameter values: name -> its ``ssv:Parameter`` element."""
     variables: dict[str, str] = field(default_factory=dict)
     """The FMU's variables: name -> causality (from its modelDescription.xml)."""
 
@@ -94,6 +95,20 @@ def _scenario_of(path: Path, archive: zipfile.ZipFile, source: str) -> tuple[Sce
         raise _ssp_error(path, f"{source}: resources/{CONFIG_FILE}: missing {exc}") from None
     except ScenarioError as exc:
         raise _ssp_error(path, f"{source}: its scenario does not load: {exc}") from None
+
+
+def _check_controller_parameters(path: Path, component: Component) -> None:
+    """The controller's bound robot-model parameters, checked as its FMU will check them."""
+    values = {}
+    for name, element in component.parameters.items():
+        for kind in ("Real", "Integer"):
+            value = element.find(f"{{{SSD_NS['ssv']}}}{kind}")
+            if value is not None:
+                values[name] = _float(path, value, "value")
+    try:
+        robot_from_values(values)
+    except StepRefused as exc:
+        raise _ssp_error(path, f"{SSD}: component {component.name!r}: {exc}") from None
 
 
 def read_system(path: Path) -> System:
@@ -175,4 +190,5 @@ def read_system(path: Path) -> System:
         scenario = controller = None
         if CONTROLLER in components:
             scenario, controller = _scenario_of(path, archive, components[CONTROLLER].source)
+            _check_controller_parameters(path, components[CONTROLLER])
     return System(path, components, connections, step, stop, scenario, controller)

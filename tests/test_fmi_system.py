@@ -323,3 +323,15 @@ def test_cosim_real_time_paces_the_run_to_the_wall_clock(ssp, tmp_path):
     metrics = json.loads((tmp_path / "rt" / "metrics.json").read_text())
     assert metrics["real_time"] is True and metrics["steps"] == 10
     assert 0.3 < metrics["real_time_factor"] < 1.5
+
+
+def test_cosim_refuses_an_ssp_binding_an_invalid_controller_parameter(ssp, tmp_path, capsys):
+    def change(name, data):
+        if name != "SystemStructure.ssd":
+            return data
+        at = data.index(b'<ssv:Parameter name="Jz">', data.index(b'name="controller"'))
+        start = data.index(b'value="', at) + len(b'value="')
+        return data[:start] + b"-1.6" + data[data.index(b'"', start):]
+
+    err = _cosim_error(_rewrite(ssp, tmp_path / "b.ssp", change), tmp_path, capsys)
+    assert "component 'controller': parameter Jz: expected a number > 0, got -1.6" in err
