@@ -101,10 +101,10 @@ def _check_controller_parameters(path: Path, component: Component) -> None:
     """The controller's bound robot-model parameters, checked as its FMU will check them."""
     values = {}
     for name, element in component.parameters.items():
-        for kind in ("Real", "Integer"):
+        for kind, convert in (("Real", float), ("Integer", int)):
             value = element.find(f"{{{SSD_NS['ssv']}}}{kind}")
             if value is not None:
-                values[name] = _float(path, value, "value")
+                values[name] = convert(_float(path, value, "value"))
     try:
         robot_from_values(values)
     except StepRefused as exc:
