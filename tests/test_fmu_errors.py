@@ -126,3 +126,41 @@ def test_debug_logging_reports_calls_only_when_enabled(make_plant) -> None:
     assert any(m == "fmi2DoStep" for _, _, m in plant.messages)
     _rejected(plant, plant.fmu.setDebugLogging, True, ["logNonsense"],
               match="unknown log category 'logNonsense'")
+
+
+FREE_TWICE = """
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+from plant_fmu.instance import recording_callbacks
+md = read_model_description({fmu!r})
+messages = []
+callbacks = recording_callbacks(messages)
+unzip = extract({fmu!r})
+slaves = [FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="MWMR",
+                    instanceName=name) for name in ("first", "second")]
+for slave in slaves:
+    slave.instantiate(callbacks=callbacks)
+first, second = slaves
+first.freeInstance()
+first.fmi2FreeInstance(first.component)   # the same instance again
+second.setupExperiment(startTime=0.0)      # the other instance is untouched
+second.freeInstance()
+print("ALIVE")
+for status, category, text in messages:
+    print(status, category, text)
+"""
+
+
+def test_a_second_free_of_an_instance_is_refused_with_a_message(fmu_path) -> None:
+    """fmi2FreeInstance twice on one instance: a message, not a double free (a subprocess,
+    so that a crash could not take the test run with it)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", FREE_TWICE.format(fmu=str(fmu_path))],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0] == "ALIVE"
+    assert lines[1:] == [f"{FMI2_ERROR} logStatusError fmi2FreeInstance: instance first was "
+                         "freed already; this call is ignored"]

@@ -10,12 +10,14 @@
  *  - bad calls return fmi2Error and log a message naming the problem through the
  *    logger callback.  A rejected call leaves the instance unchanged, so the master
  *    may correct it and continue (more lenient than the standard requires);
- *  - no global mutable state: instances are independent.
+ *  - instances are independent; the only process-wide state is the table of live
+ *    instances that lets a second fmi2FreeInstance be refused with a message.
  */
 #include <math.h>
 #include <stdarg.h>
 #include <stdint.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
@@ -176,6 +178,76 @@ static void free_mem(const fmi2CallbackFunctions *cb, void *p) {
     if (cb->freeMemory) cb->freeMemory(p); else free(p);
 }
 
+/* ------------------------------------------------------------ live instances */
+
+/* The one piece of process-wide state (docs/design.md §3.5): which instances are live, and
+   the most recently freed ones with their callbacks, so that a second fmi2FreeInstance of
+   the same instance is refused with a message instead of freeing its memory twice. It is
+   guarded by a spin lock (GCC/Clang builtins): instances may live in several threads. */
+#define N_FREED 64
+typedef struct {
+    const void *ptr;
+    fmi2CallbackFunctions cb;
+    char name[64];
+} Freed;
+static const void **live = NULL;
+static size_t n_live = 0, cap_live = 0;
+static Freed freed[N_FREED];
+static size_t next_freed = 0;
+static volatile int registry_lock = 0;
+
+static void lock_registry(void) { while (__sync_lock_test_and_set(&registry_lock, 1)) { } }
+static void unlock_registry(void) { __sync_lock_release(&registry_lock); }
+
+/* Record a new instance as live; 0 when out of memory. */
+static int register_instance(const void *p) {
+    lock_registry();
+    if (n_live == cap_live) {
+        size_t cap = cap_live ? 2 * cap_live : 16;
+        const void **grown = (const void **)realloc((void *)live, cap * sizeof(*live));
+        if (!grown) {
+            unlock_registry();
+            return 0;
+        }
+        live = grown;
+        cap_live = cap;
+    }
+    live[n_live++] = p;
+    for (size_t i = 0; i < N_FREED; i++) {
+        if (freed[i].ptr == p) freed[i].ptr = NULL;  /* the allocator reused the address */
+    }
+    unlock_registry();
+    return 1;
+}
+
+/* Take a live instance off the table (1), or find it among the freed ones (0, with
+   earlier->ptr set if it was freed recently, else NULL). */
+static int release_instance(const Instance *inst, Freed *earlier) {
+    int found = 0;
+    lock_registry();
+    earlier->ptr = NULL;
+    for (size_t i = 0; i < n_live; i++) {
+        if (live[i] == inst) {
+            live[i] = live[--n_live];
+            found = 1;
+            break;
+        }
+    }
+    if (found) {
+        Freed *slot = &freed[next_freed];
+        next_freed = (next_freed + 1) % N_FREED;
+        slot->ptr = inst;
+        slot->cb = inst->cb;
+        snprintf(slot->name, sizeof(slot->name), "%s", inst->name);
+    } else {
+        for (size_t i = 0; i < N_FREED; i++) {
+            if (freed[i].ptr == inst) *earlier = freed[i];
+        }
+    }
+    unlock_registry();
+    return found;
+}
+
 /* Bring the calculated variables (initial states during initialization, wheel speeds,
    derivatives) up to date. */
 static void update(Instance *inst) {
@@ -274,6 +346,12 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
     strcpy(inst->name, instanceName);
+    if (!register_instance(inst)) {
+        free_mem(functions, inst->name);
+        free_mem(functions, inst);
+        log_error(&tmp, "fmi2Instantiate: out of memory");
+        return NULL;
+    }
     inst->type = fmuType;
     inst->logging_on = loggingOn;
     inst->categories = CAT_ALL;
@@ -286,9 +364,24 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     return inst;
 }
 
+static void log_freed(const Freed *earlier, const char *fmt, ...) {
+    va_list args;
+    va_start(args, fmt);
+    vlog_message(&earlier->cb, earlier->name, fmi2Error, "logStatusError", fmt, args);
+    va_end(args);
+}
+
 void fmi2FreeInstance(fmi2Component c) {
     Instance *inst = (Instance *)c;
+    Freed earlier;
     if (!inst) return;
+    if (!release_instance(inst, &earlier)) {
+        if (earlier.ptr) {
+            log_freed(&earlier, "fmi2FreeInstance: instance %s was freed already; this "
+                      "call is ignored", earlier.name);
+        }
+        return;
+    }
     fmi2CallbackFunctions cb = inst->cb;
     free_mem(&cb, inst->name);
     free_mem(&cb, inst);
