@@ -143,6 +143,85 @@ def discretize(
     raise ValueError(f"discretize: unknown method {method!r}; allowed: {DISCRETIZATIONS}")
 
 
+def _phi_functions(z: complex, T: float) -> tuple[complex, complex, complex]:
+    """``(exp(z), T phi1(z), T^2 phi2(z))`` with ``phi1(z) = (e^z - 1)/z`` and
+    ``phi2(z) = (e^z - 1 - z)/z^2`` (their Taylor series near 0, where both cancel)."""
+    e = complex(np.exp(z))
+    if abs(z) < 0.1:  # series to z^8: truncation below 1e-15 relative
+        term, p1, p2 = 1.0 + 0j, 0j, 0j
+        for k in range(9):
+            p1 += term / (k + 1)
+            p2 += term / ((k + 1) * (k + 2))
+            term *= z / (k + 1)
+        return e, T * p1, T * T * p2
+    return e, T * (e - 1.0) / z, T * T * (e - 1.0 - z) / (z * z)
+
+
+def _planar(w: complex, yaw: complex) -> np.ndarray:
+    """3x3 ``[[Re w, -Im w, 0], [Im w, Re w, 0], [0, 0, yaw]]``: multiplication of the planar
+    vector ``vx + i vy`` by ``w``, and of the yaw component by ``yaw`` (real)."""
+    return np.array([[w.real, -w.imag, 0.0], [w.imag, w.real, 0.0], [0.0, 0.0, yaw.real]])
+
+
+class DiscreteModel:
+    """``(G, H)`` of eq. (15) at a trigger state, in closed form (docs/design.md §4.1).
+
+    The same matrices as ``discretize(*linearize(x0, p), T, method)`` (tests/test_mpc.py
+    checks both methods against python-control's ``c2d`` to 1e-12), without a matrix
+    exponential per trigger. They depend on ``phi0`` and ``vphi0`` only:
+
+    * ``B(phi) = [[0], [R(phi) B0]]`` with ``B0 = Mq^-1 F0^T / r`` (``Mq`` has equal
+      translational entries, so ``Mq^-1`` commutes with ``R(phi)``);
+    * the velocity block ``-M`` of ``A`` acts on ``vx + i vy`` as multiplication by
+      ``-mu = -(V_xx - i c vphi0)`` and on ``vphi`` by ``-V_phiphi``, so ZOH is
+      ``G = [[E, Phi1], [0, exp(-M T)]]``, ``H = [[Phi2 B_v], [Phi1 B_v]]`` with
+      ``Phi1 = int_0^T exp(-M s) ds = T phi1(-mu T)`` and
+      ``Phi2 = int_0^T Phi1(s) ds = T^2 phi2(-mu T)`` per channel; Euler (eq. 16) is
+      ``G = E + T A``, ``H = T B``.
+
+    Parameters
+    ----------
+    p : RobotParams
+        The controller's model.
+    T : float
+        Sampling time [s], > 0.
+    method : {"zoh", "euler"}
+        As in :func:`discretize`.
+    """
+
+    def __init__(self, p: RobotParams, T: float, method: str = "zoh") -> None:
+        if method not in DISCRETIZATIONS:
+            raise ValueError(f"DiscreteModel: unknown method {method!r}; "
+                             f"allowed: {DISCRETIZATIONS}")
+        self.T = float(T)
+        self.method = method
+        v = np.diag(viscous_matrix(p))  # V is diagonal (viscous_matrix)
+        self._v_xy, self._v_phi = float(v[0]), float(v[2])
+        self._c = gyro_coefficient(p)
+        self._b0 = input_matrix(0.0, p)
+
+    def __call__(self, phi: float, vphi: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(G, H)``, (6, 6) and (6, 4), at heading ``phi`` and yaw rate ``vphi``."""
+        T = self.T
+        b_v = rotation(phi) @ self._b0
+        G = np.eye(N_X)
+        H = np.zeros((N_X, N_U))
+        if self.method == "euler":
+            M = _planar(complex(self._v_xy, -self._c * vphi), complex(self._v_phi))
+            G[0:3, 3:6] = T * np.eye(3)
+            G[3:6, 3:6] -= T * M
+            H[3:6] = T * b_v
+            return G, H
+        e, p1, p2 = _phi_functions(complex(-self._v_xy * T, self._c * vphi * T), T)
+        e3, p13, p23 = _phi_functions(complex(-self._v_phi * T), T)
+        phi1 = _planar(p1, p13)
+        G[0:3, 3:6] = phi1
+        G[3:6, 3:6] = _planar(e, e3)
+        H[0:3] = _planar(p2, p23) @ b_v
+        H[3:6] = phi1 @ b_v
+        return G, H
+
+
 def disturbance_offset(phi: float, f_hat: np.ndarray | None, T: float) -> np.ndarray:
     """Known additive term ``d`` (6,) of ``x_{k+1} = G x_k + H u_k + d``.
 

@@ -37,8 +37,9 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
-from controller.model import N_U, N_X, discretize, disturbance_offset, linearize
-from controller.settings import MPCSettings
+from controller.condensed import DAQP_EXIT_FLAGS, CondensedQP
+from controller.model import N_U, N_X, DiscreteModel, disturbance_offset
+from controller.settings import FAST_SOLVER, MPCSettings
 from plant_fmu.reference import RobotParams
 
 U_MAX_FLOOR = 1e-6
@@ -120,7 +121,9 @@ class MPC:
 
         self._X = cp.Variable((N_X, n + 1), name="x")
         self._U = cp.Variable((N_U, n), name="u")
-        self._S = cp.Variable((3, n), nonneg=True, name="slack")
+        # s >= 0 as a constraint, not a variable attribute: CVXPY keeps the variable itself
+        # in its compiled problem then, which the condensed QP reads (docs/design.md §4.2a)
+        self._S = cp.Variable((3, n), name="slack")
         X, U, S = self._X, self._U, self._S
 
         # Delta u_j = u_j - u_{j-1}, j = 0..Np-1, with u_{-1} = u_prev (eq. 17)
@@ -146,11 +149,17 @@ class MPC:
             du >= -s.du_max,
             X[3:6, 1:] <= v_bound,
             X[3:6, 1:] >= -v_bound,
+            S >= 0,
         ]
         self.problem = cp.Problem(cp.Minimize(cost), constraints)
         if not self.problem.is_dpp():
             raise RuntimeError("MPC problem is not DPP; it would be re-canonicalized per solve")
+        self._model = DiscreteModel(params, self.step, s.discretization)
+        self._params = [self._G, self._H, self._x0, self._ref, self._u_prev, self._d]
         self._compile()
+        #: the compiled QP condensed for DAQP, with ``solver = "DAQP"`` (else None)
+        self.condensed = (CondensedQP(self.problem, self._params, self._X, [self._U, self._S])
+                          if s.solver == FAST_SOLVER else None)
 
     @property
     def horizon(self) -> int:
@@ -170,8 +179,9 @@ class MPC:
         self._ref.value = np.zeros((N_X, n))
         self._u_prev.value = np.zeros((N_U, 1))
         self._d.value = np.zeros((N_X, n))
+        solver = cp.CLARABEL if self.settings.solver == FAST_SOLVER else self.settings.solver
         try:
-            self.problem.get_problem_data(self.settings.solver, enforce_dpp=True)
+            self.problem.get_problem_data(solver, enforce_dpp=True)
         except cp.error.SolverError:
             pass
 
@@ -250,15 +260,14 @@ class MPC:
             return self._fail(reason)
 
         s = self.settings
-        A, B = linearize(x0, self.params)
-        G, H = discretize(A, B, self.step, s.discretization)
+        G, H = self._model(float(x0[2]), float(x0[5]))
         d = disturbance_offset(float(x0[2]), f, self.step)
-        self._G.value = G
-        self._H.value = H
-        self._x0.value = x0
-        self._ref.value = self.tracked_reference(reference, d).T
-        self._u_prev.value = u_prev[:, None]
-        self._d.value = np.tile(d[:, None], (1, s.horizon))
+        values = [G, H, x0, self.tracked_reference(reference, d).T, u_prev[:, None],
+                  np.tile(d[:, None], (1, s.horizon))]
+        if self.condensed is not None:
+            return self._solve_condensed(values, G, H, d)
+        for parameter, value in zip(self._params, values, strict=True):
+            parameter.value = value
 
         t0 = time.perf_counter()
         try:
@@ -286,6 +295,23 @@ class MPC:
             max_slack=float(np.max(slack)) if slack is not None else None,
             G=G, H=H, d=d,
         )
+
+    def _solve_condensed(self, values: list[np.ndarray], G: np.ndarray, H: np.ndarray,
+                         d: np.ndarray) -> MPCSolution:
+        """The same QP through :class:`controller.condensed.CondensedQP` and DAQP."""
+        assert self.condensed is not None
+        out = self.condensed.solve(values)
+        if out.values is None:
+            reason = DAQP_EXIT_FLAGS.get(out.flag, "unknown")
+            return self._fail(f"solver status: DAQP exit flag {out.flag} ({reason})",
+                              out.solve_ms)
+        u, x_pred, slack = (out.values[v.id] for v in (self._U, self._X, self._S))
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(x_pred))
+                and np.isfinite(out.cost)):
+            return self._fail("non-finite solution (DAQP exit flag 1)", out.solve_ms)
+        return MPCSolution(ok=True, status=cp.OPTIMAL, solve_ms=out.solve_ms, u=u.T,
+                           x_pred=x_pred.T, cost=out.cost,
+                           max_slack=max(float(np.max(slack)), 0.0), G=G, H=H, d=d)
 
     def tracked_reference(self, reference: np.ndarray, d: np.ndarray) -> np.ndarray:
         """The reference the QP tracks: with ``shift_velocity_reference``, the wheel-driven

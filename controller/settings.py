@@ -15,6 +15,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model, field_validator
 
 __all__ = [
+    "FAST_SOLVER",
     "Finite",
     "MPCSettings",
     "NonNegative",
@@ -90,6 +91,11 @@ def registry_section(name: str, registry: Mapping[str, Any], base: type[Settings
     return create_model(name, __base__=base, __module__=module, **tables)
 
 
+FAST_SOLVER = "DAQP"
+"""``controller.solver`` of the condensed QP solved by DAQP's own API (docs/design.md §4.2a);
+every other accepted name is a solver CVXPY calls (CVXPY's own DAQP interface is not used)."""
+
+
 class MPCSettings(Settings):
     """``[controller]``: the MPC of eq. (17)-(18); the paper gives Np, Q and P only.
 
@@ -110,8 +116,11 @@ class MPCSettings(Settings):
     slack_weight: Positive = Field(1e4, description="L1 weight of the soft-bound slack")
     discretization: Literal["euler", "zoh"] = Field(
         "zoh", description="euler (eq. 16) or exact zero-order hold")
-    solver: str = Field("CLARABEL", description="QP solver name, as CVXPY knows it")
-    warm_start: bool = Field(True, description="let CVXPY reuse the cached solver")
+    solver: str = Field("CLARABEL", description=(
+        f"{FAST_SOLVER}: the condensed QP through DAQP's own API (fast); any other: a solver "
+        "CVXPY has installed (CLARABEL: the reference)"))
+    warm_start: bool = Field(True, description="let CVXPY reuse the cached solver (CVXPY "
+                             "solvers only)")
     delay_steps: NonNegativeInt = Field(
         0, description="computation delay: the torques act this many steps after the "
         "measurement they were computed from (the master applies them)")
@@ -126,7 +135,8 @@ class MPCSettings(Settings):
         import cvxpy  # here, not at import: a scenario is read without CVXPY otherwise
 
         name = value.strip().upper()
-        installed = cvxpy.installed_solvers()
-        if name not in installed:
-            raise ValueError("expected a solver CVXPY has installed: " + ", ".join(installed))
+        accepted = [FAST_SOLVER] + [s for s in cvxpy.installed_solvers() if s != FAST_SOLVER]
+        if name not in accepted:
+            raise ValueError(f"expected {FAST_SOLVER} (the condensed QP) or a solver CVXPY "
+                             "has installed: " + ", ".join(accepted[1:]))
         return name
