@@ -1,38 +1,131 @@
-"""End-to-end wall time of the 160 s lemniscate per controller (one process, serial).
+"""End-to-end cost of the 160 s lemniscate per controller and MPC solve path (one process).
 
-Usage: python bench/bench_e2e.py [--repeat 3]. Prints, per controller, the median wall
-time over the repeats, the MPC solves and the median per-solve time. Target:
-the periodic-MPC lemniscate <= 15 s, median solve <= 5 ms.
+Usage: python bench/bench_e2e.py [--repeat 3] [--solvers CLARABEL DAQP] [--controllers ...]
+
+Per controller and ``controller.solver`` (CLARABEL, through CVXPY: the reference and anchor;
+DAQP: the condensed QP, docs/design.md §4.2a), medians over the repeats of: wall time,
+controller CPU (``controller_cpu_s``), the controller's CPU per step without and with a solve
+(every ``TrackingController.step`` timed), the master's bookkeeping per step (wall time of
+the loop minus the controller and the FMU calls: sensors, log row, torque delay) and the
+median solver time. Goals (issue 11): SMO-HETMPC <= 0.4 s and periodic MPC <= 0.8 s
+controller CPU; <= 50 us per step without a solve; a step with a solve <= 3x the solver.
+
+Then the Table 1 check of each fast path against CLARABEL on the same runs: the same trigger
+instants and IAE within 1e-6 per axis (the suite checks a shorter horizon,
+tests/test_condensed.py).
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import time
 
+import numpy as np
+
+import controller.compose as compose
+import plant_fmu.instance as instance
 from controller.names import PAPER_CONTROLLERS
 from mwmr.master import run_scenario
 from plant_fmu.build import fmu_path
 from scenarios.loader import load_scenario, scenario_path
 
+IAE_TOLERANCE = 1e-6
+
+
+class StepTimer:
+    """Times every controller step (CPU, split by whether it solved) and every FMU call
+    (wall), by wrapping ``TrackingController.step`` and ``PlantInstance``'s calls."""
+
+    def __init__(self) -> None:
+        self.idle: list[float] = []
+        self.solving: list[float] = []
+        self.solver: list[float] = []
+        self.controller_wall = 0.0
+        self.fmu_wall = 0.0
+        step, outputs, fmu_step = (compose.TrackingController.step,
+                                   instance.PlantInstance.outputs, instance.PlantInstance.step)
+        timer = self
+
+        def timed_step(ctrl, k, meas):
+            w0, c0 = time.perf_counter(), time.process_time()
+            res = step(ctrl, k, meas)
+            cpu = time.process_time() - c0
+            timer.controller_wall += time.perf_counter() - w0
+            (timer.solving if res.triggered else timer.idle).append(cpu)
+            if res.solve_ms is not None:
+                timer.solver.append(res.solve_ms * 1e-3)
+            return res
+
+        def timed(fn):
+            def wrapper(*args, **kwargs):
+                w0 = time.perf_counter()
+                try:
+                    return fn(*args, **kwargs)
+                finally:
+                    timer.fmu_wall += time.perf_counter() - w0
+            return wrapper
+
+        compose.TrackingController.step = timed_step
+        instance.PlantInstance.outputs = timed(outputs)
+        instance.PlantInstance.step = timed(fmu_step)
+
+    def reset(self) -> None:
+        self.idle.clear()
+        self.solving.clear()
+        self.solver.clear()
+        self.controller_wall = self.fmu_wall = 0.0
+
+
+def median_us(values: list[float]) -> float:
+    return float(np.median(values)) * 1e6 if values else float("nan")
+
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--solvers", nargs="+", default=["CLARABEL", "DAQP"])
+    ap.add_argument("--controllers", nargs="+", default=list(PAPER_CONTROLLERS))
     args = ap.parse_args()
-    scenario = load_scenario(scenario_path("lemniscate"))
     fmu = fmu_path()
-    print(f"{'controller':<12}{'wall s (median)':>16}{'solves':>8}{'solve ms median':>17}"
-          f"{'p95':>7}{'ctrl cpu s':>11}")
-    for name in PAPER_CONTROLLERS:
-        runs = [run_scenario(scenario, name, progress=False, fmu=fmu).metrics
-                for _ in range(args.repeat)]
-        wall = statistics.median(m["wall_s"] for m in runs)
-        solve = statistics.median(m["mpc_solve_ms"]["median"] for m in runs)
-        p95 = statistics.median(m["mpc_solve_ms"]["p95"] for m in runs)
-        cpu = statistics.median(m["controller_cpu_s"] for m in runs)
-        print(f"{name:<12}{wall:>16.2f}{runs[0]['triggers']:>8d}{solve:>17.2f}{p95:>7.2f}"
-              f"{cpu:>11.2f}")
+    timer = StepTimer()
+    logs: dict[tuple[str, str], object] = {}
+    print(f"{'controller':<12}{'solver':>9}{'wall s':>8}{'ctrl cpu s':>11}{'solves':>7}"
+          f"{'idle us':>9}{'solve-step us':>14}{'solver us':>10}{'ratio':>7}{'master us':>10}")
+    for name in args.controllers:
+        for solver in args.solvers:
+            scenario = load_scenario(scenario_path("lemniscate"),
+                                     [f"controller.solver={solver}"])
+            rows = []
+            for _ in range(args.repeat):
+                timer.reset()
+                result = run_scenario(scenario, name, progress=False, fmu=fmu)
+                m = result.metrics
+                steps = m["steps"]
+                master = (m["wall_s"] - timer.controller_wall - timer.fmu_wall) / steps
+                rows.append((m["wall_s"], m["controller_cpu_s"], median_us(timer.idle),
+                             median_us(timer.solving), median_us(timer.solver), master * 1e6))
+                logs[name, solver] = result.log
+            wall, cpu, idle, solving, solver_us, master_us = (
+                statistics.median(r[i] for r in rows) for i in range(6))
+            print(f"{name:<12}{solver:>9}{wall:>8.2f}{cpu:>11.3f}{m['triggers']:>7d}"
+                  f"{idle:>9.0f}{solving:>14.0f}{solver_us:>10.0f}{solving / solver_us:>7.1f}"
+                  f"{master_us:>10.0f}")
+    reference = args.solvers[0]
+    step = load_scenario(scenario_path("lemniscate")).simulation.step
+    print(f"\nTable 1 check against {reference}: same trigger instants, IAE within "
+          f"{IAE_TOLERANCE:g} per axis")
+    for name in args.controllers:
+        ref = logs[name, reference]
+        for solver in args.solvers[1:]:
+            log = logs[name, solver]
+            same = bool((log.triggered.to_numpy() == ref.triggered.to_numpy()).all())
+            diff = {axis: abs(np.abs(log[f"{axis}_true"] - log[f"{axis}_ref"]).sum()
+                              - np.abs(ref[f"{axis}_true"] - ref[f"{axis}_ref"]).sum()) * step
+                    for axis in ("x", "y", "phi")}
+            ok = same and max(diff.values()) <= IAE_TOLERANCE
+            print(f"{name:<12}{solver:>9}  same instants {same!s:5}  |dIAE| x {diff['x']:.1e} "
+                  f"y {diff['y']:.1e} phi {diff['phi']:.1e}  {'ok' if ok else 'NOT REACHED'}")
 
 
 if __name__ == "__main__":

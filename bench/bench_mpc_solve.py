@@ -1,9 +1,13 @@
-"""Benchmark of the MPC solve (eq. 17-18 through CVXPY + Clarabel) along a closed loop.
+"""Benchmark of the MPC solve (eq. 17-18) along a closed loop, per solve path.
 
 Runs the MPC in closed loop on the numpy reference plant (``plant_fmu.reference``) along the
 paper's lemniscate (eq. 34) from (2.5, 0, 0), one solve per 0.1 s step, and prints per-solve
-wall times (median, p95, max) for the euler (eq. 16) and zoh discretizations, the time of
-``linearize`` + ``discretize`` alone, and the constructor (canonicalization) time.
+wall times (median, p95, max) for the euler (eq. 16) and zoh discretizations and each
+``controller.solver``: CLARABEL through CVXPY (the reference, ``problem.solve``) and DAQP on
+the condensed QP (docs/design.md §4.2a; the solver's own time is the ``daqp.solve`` call).
+The ratio ``MPC.solve / solver`` is the project's cost around the solver (goal <= 3x for
+DAQP). Then the time of ``linearize`` + ``discretize`` alone (c2d, expm, closed form) and
+the constructor (canonicalization) time.
 
     /work/venv/bin/python bench/bench_mpc_solve.py [--solves 500] [--sensitivity]
 
@@ -16,11 +20,13 @@ from __future__ import annotations
 import argparse
 import time
 
+import control
 import numpy as np
 import scipy.linalg
 from scipy.integrate import solve_ivp
+from threadpoolctl import threadpool_limits
 
-from controller.model import discretize, linearize
+from controller.model import DiscreteModel, discretize, linearize
 from controller.mpc import MPC
 from controller.settings import MPCSettings
 from plant_fmu.reference import RobotParams, state_derivative, wheel_matrix
@@ -88,14 +94,25 @@ def time_model(params: RobotParams, repeats: int = 2000) -> None:
         M[:6, :6], M[:6, 6:] = 0.1 * A, 0.1 * B
         scipy.linalg.expm(M)
 
+    def c2d(x: np.ndarray) -> None:
+        A, B = linearize(x, params)
+        control.c2d(control.ss(A, B, np.eye(6), np.zeros((6, 4))), 0.1, method="zoh")
+
     lin = run(lambda x: linearize(x, params))
     eul = run(lambda x: discretize(*linearize(x, params), 0.1, "euler"))
     zoh = run(lambda x: discretize(*linearize(x, params), 0.1, "zoh"))
     ex = run(expm_zoh)
+    old = run(c2d)
     print(f"linearize                          {lin:7.1f} us/call")
     print(f"linearize + discretize euler       {eul:7.1f} us/call")
-    print(f"linearize + discretize zoh (c2d)   {zoh:7.1f} us/call   (python-control, used)")
-    print(f"linearize + expm(augmented)        {ex:7.1f} us/call   (scipy, for comparison)")
+    print(f"linearize + discretize zoh         {zoh:7.1f} us/call   (scipy expm, used)")
+    print(f"linearize + expm(augmented)        {ex:7.1f} us/call   (bare expm)")
+    print(f"linearize + c2d                    {old:7.1f} us/call   (python-control, the "
+          "same matrices bit for bit, used before)")
+    for method in ("euler", "zoh", "zoh-closed"):
+        model = DiscreteModel(params, 0.1, method)
+        t = run(lambda x, model=model: model(x[2], x[5]))
+        print(f"DiscreteModel {method:<10}           {t:7.1f} us/call   (what MPC.solve calls)")
 
 
 def sensitivity(params: RobotParams, solves: int) -> None:
@@ -124,16 +141,21 @@ def main() -> None:
     parser.add_argument("--sensitivity", action="store_true")
     args = parser.parse_args()
     params = RobotParams()
-    print(f"MPC solve benchmark: {args.solves} closed-loop solves, lemniscate, solver CLARABEL")
-    for disc in ("euler", "zoh"):
-        for warm in (True, False):
-            settings = MPCSettings(discretization=disc, warm_start=warm)
-            r = closed_loop(params, settings, args.solves)
-            err = np.abs(r["errors"]).max(axis=1)  # type: ignore[arg-type]
-            print(f"\n[{disc}, warm_start={warm}] build+compile {r['build_ms']:.1f} ms, "
-                  f"failures {r['failures']}, max pose error after 10 s {err[100:].max():.2e}")
-            print(f"  problem.solve  {stats(r['solve_ms'])}")  # type: ignore[arg-type]
-            print(f"  MPC.solve      {stats(r['call_ms'])}")  # type: ignore[arg-type]
+    # one BLAS thread, as in a run (mwmr/master.py)
+    threadpool_limits(limits=1, user_api="blas")
+    print(f"MPC solve benchmark: {args.solves} closed-loop solves, lemniscate")
+    cases = [("CLARABEL", disc, warm) for disc in ("euler", "zoh") for warm in (True, False)]
+    cases += [("DAQP", disc, True) for disc in ("euler", "zoh", "zoh-closed")]
+    for solver, disc, warm in cases:
+        settings = MPCSettings(discretization=disc, warm_start=warm, solver=solver)
+        r = closed_loop(params, settings, args.solves)
+        err = np.abs(r["errors"]).max(axis=1)  # type: ignore[arg-type]
+        ratio = np.median(r["call_ms"]) / np.median(r["solve_ms"])  # type: ignore[arg-type]
+        print(f"\n[{solver}, {disc}, warm_start={warm}] build+compile {r['build_ms']:.1f} ms, "
+              f"failures {r['failures']}, max pose error after 10 s {err[100:].max():.2e}")
+        print(f"  solver         {stats(r['solve_ms'])}")  # type: ignore[arg-type]
+        print(f"  MPC.solve      {stats(r['call_ms'])}   "  # type: ignore[arg-type]
+              f"median ratio MPC.solve / solver {ratio:.2f}")
     print()
     time_model(params)
     if args.sensitivity:

@@ -49,9 +49,37 @@ class StepResult:
     f_hat: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
-def world_velocity(phi: float, w: np.ndarray, p: RobotParams) -> np.ndarray:
-    """Wheel-driven world velocity ``v = R(phi) J_r w`` (eq. 1 and 3)."""
-    return rotation(phi) @ body_jacobian(p.r, p.a) @ w
+class ReferenceGrid:
+    """The reference on the step grid, ``r(k T)``, evaluated in vectorized blocks and kept
+    (docs/design.md §4.5): a step reads rows of a table instead of evaluating the scenario's
+    expressions.
+
+    Parameters
+    ----------
+    reference : callable
+        ``t -> [x, y, phi, vx, vy, vphi]``, (N, 6) for an array t.
+    step : float
+        Communication step T [s].
+    block : int
+        Steps evaluated at once.
+    """
+
+    def __init__(self, reference: Callable[[float], np.ndarray], step: float,
+                 block: int = 1024) -> None:
+        self.reference = reference
+        self.step = step
+        self.block = block
+        self._first = 0
+        self._rows = np.zeros((0, 6))
+
+    def rows(self, k: int, count: int) -> np.ndarray:
+        """``r((k + i) T)``, i = 0..count-1, shape (count, 6) (a view: do not modify)."""
+        start = k - self._first
+        if start < 0 or start + count > len(self._rows):
+            self._first = k
+            self._rows = self.reference(self.step * np.arange(k, k + max(count, self.block)))
+            start = 0
+        return self._rows[start:start + count]
 
 
 class TrackingController:
@@ -99,6 +127,8 @@ class TrackingController:
         self.trigger = trigger
         self.observer = observer
         self.reference = reference
+        self._grid = ReferenceGrid(reference, step)
+        self._j_r = body_jacobian(params.r, params.a)
         self.step_size = step
         self.torque_limit = torque_limit
         self.horizon = mpc.settings.horizon
@@ -160,11 +190,12 @@ class TrackingController:
             and the disturbance estimate used.
         """
         self._update_observer(k, measurement)
-        t = k * self.step_size
-        phi = float(measurement.pose[2])
-        x = np.concatenate([measurement.pose,
-                            world_velocity(phi, measurement.wheel_speed, self.params)])
-        error = x - self.reference(t)
+        x = np.empty(6)
+        x[0:3] = measurement.pose
+        # wheel-driven world velocity v = R(phi) J_r w (eq. 1 and 3)
+        x[3:6] = rotation(float(measurement.pose[2])) @ self._j_r @ measurement.wheel_speed
+        ahead = max(self.horizon, self.trigger.max_interval) + 1
+        error = x - self._grid.rows(k, ahead)[0]
         index = k - self._sequence_start
         prediction_error = None
         if self._predicted is not None and index < len(self._predicted):
@@ -172,7 +203,7 @@ class TrackingController:
         result = StepResult(tau=np.zeros(4), f_hat=self._f_hat.copy())
         if self.trigger.decide(k, error, prediction_error):
             result.triggered = True
-            future = self.reference(t + self.step_size * np.arange(1, self.horizon + 1))
+            future = self._grid.rows(k + 1, self.horizon)
             c0 = time.process_time()
             solution = self.mpc.solve(x, future, self._u_prev, self._f_hat)
             self.solve_cpu_s += time.process_time() - c0
@@ -183,8 +214,7 @@ class TrackingController:
                 self._sequence, self._predicted = solution.u, solution.x_pred
                 self._sequence_start = k
                 if self.trigger.max_interval > self.horizon:
-                    longer = self.reference(
-                        t + self.step_size * np.arange(1, self.trigger.max_interval + 1))
+                    longer = self._grid.rows(k + 1, self.trigger.max_interval)
                     self._predicted = self.continuation.begin(solution, longer)
             else:
                 result.qp_failed = True
@@ -198,7 +228,7 @@ class TrackingController:
             u = self._u_prev  # nothing stored is left: hold
         self._u_prev = u
         tau = u + self._friction.feedforward(measurement.wheel_speed)
-        result.tau = np.clip(tau, -self.torque_limit, self.torque_limit)
+        result.tau = np.minimum(np.maximum(tau, -self.torque_limit), self.torque_limit)
         return result
 
 

@@ -30,6 +30,9 @@ from scipy.linalg.lapack import dtrtrs
 DAQP_INF = 1e30
 """DAQP's infinite bound."""
 
+REDUCED_COST_TOL = 1e-9
+"""Relative tolerance on the reduced costs of the fixed slacks (see ``CondensedQP._daqp``)."""
+
 DAQP_EXIT_FLAGS = {
     2: "soft optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
     -4: "iteration limit", -5: "nonconvex", -6: "initial working set overdetermined",
@@ -189,6 +192,9 @@ class CondensedQP:
         self._affine = sp.csr_array(np.vstack([b_map(rows_s).toarray(), rhs_in, qw,
                                                cost_lin[None, :]]))
         self._n = (nx, nk, ineq_rows.size)
+        # kept variables with a linear cost only (the slacks): their Hessian block is zero
+        self._linear = np.flatnonzero(~pw[nx:].any(axis=1) & ~pw[:, nx:].any(axis=0))
+        self._quadratic = np.setdiff1d(np.arange(nk), self._linear)
 
         # the maps must reproduce CVXPY's own data at the current values (at a random w)
         th = self.theta()
@@ -222,6 +228,46 @@ class CondensedQP:
         parts = [np.ravel(values[i], order="F") for i in self._order]
         parts.append(self._one)
         return np.concatenate(parts)
+
+    def _daqp(self, hc: np.ndarray, fc: np.ndarray, ac: np.ndarray, upper: np.ndarray,
+              lower: np.ndarray, bu_gen: np.ndarray,
+              settings: dict) -> tuple[np.ndarray, int, float]:
+        """DAQP on ``min 1/2 k' hc k + fc' k``, ``lower <= k <= upper``, ``ac k <= bu_gen``.
+
+        The linear-cost variables (slacks) make ``hc`` singular, which DAQP handles by
+        proximal iterations that stop short of the exact optimum (by ~1e-6). So first the
+        QP with them fixed at their lower bounds (slack 0) is solved, strictly convex, to
+        DAQP's exact active-set optimum; it is the optimum of the whole QP when the reduced
+        costs of the fixed variables, ``fc + hc k + ac' lambda``, are >= 0 (KKT with the
+        bounds' multipliers; for the soft bounds of eq. 18: the exact L1 penalty exceeds the
+        multipliers). Otherwise the whole QP is solved (proximal). Returns ``(k, flag,
+        solve_ms)``, ``solve_ms`` the wall time of the ``daqp.solve`` calls [ms].
+        """
+        lin, quad = self._linear, self._quadratic
+        gen_lower = np.full(bu_gen.size, -DAQP_INF)
+        if lin.size and np.all(lower[lin] > -DAQP_INF):
+            k = np.zeros(fc.size)
+            k[lin] = lower[lin]
+            a_q = np.ascontiguousarray(ac[:, quad])
+            h_q = np.ascontiguousarray(hc[np.ix_(quad, quad)])
+            f_q = fc[quad] + hc[np.ix_(quad, lin)] @ k[lin]
+            bu_q = np.concatenate([upper[quad], bu_gen - ac[:, lin] @ k[lin]])
+            bl_q = np.concatenate([lower[quad], gen_lower])
+            t0 = time.perf_counter()
+            kq, _, flag, info = daqp.solve(h_q, f_q, a_q, bu_q, bl_q, **settings)
+            elapsed = time.perf_counter() - t0
+            if flag == 1:
+                k[quad] = kq
+                reduced = fc[lin] + hc[lin] @ k + ac[:, lin].T @ info["lam"][quad.size:]
+                if np.all(reduced >= -REDUCED_COST_TOL * max(1.0, np.abs(fc[lin]).max())):
+                    return k, 1, elapsed * 1e3
+        else:
+            elapsed = 0.0
+        h, a = np.ascontiguousarray(hc), np.ascontiguousarray(ac)
+        bu, bl = np.concatenate([upper, bu_gen]), np.concatenate([lower, gen_lower])
+        t0 = time.perf_counter()
+        k, _, flag, _ = daqp.solve(h, fc, a, bu, bl, **settings)
+        return k, int(flag), (elapsed + time.perf_counter() - t0) * 1e3
 
     def _state_matrix(self, th: np.ndarray) -> np.ndarray:
         """``[A_sx | A_sk]`` of the state equalities at ``theta``."""
@@ -263,12 +309,7 @@ class CondensedQP:
         np.minimum.at(upper, var, rhs[rows] / coef)
         var, rows, coef = self._lower
         np.maximum.at(lower, var, rhs[rows] / coef)
-        bupper = np.concatenate([upper, bu_gen])
-        blower = np.concatenate([lower, np.full(bu_gen.size, -DAQP_INF)])
-        t0 = time.perf_counter()
-        k, _, flag, _ = daqp.solve(np.ascontiguousarray(hc), fc, np.ascontiguousarray(ac),
-                                   bupper, blower, **settings)
-        solve_ms = (time.perf_counter() - t0) * 1e3
+        k, flag, solve_ms = self._daqp(hc, fc, ac, upper, lower, bu_gen, settings)
         if flag != 1:
             return CondensedSolution(flag=int(flag), solve_ms=solve_ms)
         x = gam @ k + g

@@ -21,8 +21,8 @@ is either the paper's forward Euler (eq. 16) or an exact zero-order hold of the 
 
 from __future__ import annotations
 
-import control
 import numpy as np
+import scipy.linalg
 
 from plant_fmu.reference import (
     RobotParams,
@@ -40,6 +40,8 @@ N_U = 4
 
 DISCRETIZATIONS = ("euler", "zoh")
 """Accepted values of ``method`` in :func:`discretize`."""
+MODEL_DISCRETIZATIONS = (*DISCRETIZATIONS, "zoh-closed")
+"""Accepted values of ``method`` in :class:`DiscreteModel` (``controller.discretization``)."""
 
 # S v = [vy, -vx, 0]: the gyroscopic direction of docs/design.md §2 (F^T Fdot = 4 vphi S).
 _GYRO_S = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
@@ -122,8 +124,9 @@ def discretize(
     method : {"zoh", "euler"}
         ``"euler"``: the paper's eq. (16), ``G = E + T A``, ``H = T B`` (E: identity);
         ``"zoh"``: exact zero-order hold of the frozen model, ``G = exp(A T)``,
-        ``H = int_0^T exp(A s) ds B``, through python-control's ``c2d`` (the project's
-        linear-systems library; ``bench/bench_mpc_solve.py`` measures its cost).
+        ``H = int_0^T exp(A s) ds B``, as the blocks of ``expm(T [[A, B], [0, 0]])``
+        (scipy): what python-control's ``c2d`` computes, bit for bit (tests/test_mpc.py),
+        without its system objects (``bench/bench_mpc_solve.py`` measures both).
 
     Returns
     -------
@@ -138,8 +141,10 @@ def discretize(
     if method == "euler":
         return np.eye(n) + T * A, T * B
     if method == "zoh":
-        sys_d = control.c2d(control.ss(A, B, np.eye(n), np.zeros((n, m))), T, method="zoh")
-        return np.asarray(sys_d.A), np.asarray(sys_d.B)
+        M = np.zeros((n + m, n + m))
+        M[:n, :n], M[:n, n:] = A, B
+        E = scipy.linalg.expm(T * M)
+        return E[:n, :n], E[:n, n:]
     raise ValueError(f"discretize: unknown method {method!r}; allowed: {DISCRETIZATIONS}")
 
 
@@ -164,20 +169,25 @@ def _planar(w: complex, yaw: complex) -> np.ndarray:
 
 
 class DiscreteModel:
-    """``(G, H)`` of eq. (15) at a trigger state, in closed form (docs/design.md §4.1).
+    """``(G, H)`` of eq. (15) at a trigger state, with the model's constants computed once
+    (docs/design.md §4.1).
 
-    The same matrices as ``discretize(*linearize(x0, p), T, method)`` (tests/test_mpc.py
-    checks both methods against python-control's ``c2d`` to 1e-12), without a matrix
-    exponential per trigger. They depend on ``phi0`` and ``vphi0`` only:
+    ``"euler"`` and ``"zoh"``: ``discretize(*linearize(x0, p), T, method)`` bit for bit
+    (tests/test_mpc.py), with ``A`` and ``B`` assembled from cached blocks. ``"zoh-closed"``:
+    the exact ZOH in closed form, equal to ``"zoh"`` to rounding (1e-15), without a matrix
+    exponential. The matrices depend on ``phi0`` and ``vphi0`` only:
 
     * ``B(phi) = [[0], [R(phi) B0]]`` with ``B0 = Mq^-1 F0^T / r`` (``Mq`` has equal
       translational entries, so ``Mq^-1`` commutes with ``R(phi)``);
     * the velocity block ``-M`` of ``A`` acts on ``vx + i vy`` as multiplication by
-      ``-mu = -(V_xx - i c vphi0)`` and on ``vphi`` by ``-V_phiphi``, so ZOH is
+      ``-mu = -(V_xx - i c vphi0)`` and on ``vphi`` by ``-V_phiphi``, so the ZOH is
       ``G = [[E, Phi1], [0, exp(-M T)]]``, ``H = [[Phi2 B_v], [Phi1 B_v]]`` with
       ``Phi1 = int_0^T exp(-M s) ds = T phi1(-mu T)`` and
-      ``Phi2 = int_0^T Phi1(s) ds = T^2 phi2(-mu T)`` per channel; Euler (eq. 16) is
-      ``G = E + T A``, ``H = T B``.
+      ``Phi2 = int_0^T Phi1(s) ds = T^2 phi2(-mu T)`` per channel.
+
+    ``"zoh-closed"`` is not the default: rounding-level differences in the first torques
+    change SMO-HETMPC's run through the switching term ``K3 sgn(s)`` of eq. (28) at
+    ``s ~ 0`` (docs/design.md §4.2a).
 
     Parameters
     ----------
@@ -185,38 +195,45 @@ class DiscreteModel:
         The controller's model.
     T : float
         Sampling time [s], > 0.
-    method : {"zoh", "euler"}
-        As in :func:`discretize`.
+    method : {"zoh", "euler", "zoh-closed"}
+        See above.
     """
 
     def __init__(self, p: RobotParams, T: float, method: str = "zoh") -> None:
-        if method not in DISCRETIZATIONS:
+        if method not in MODEL_DISCRETIZATIONS:
             raise ValueError(f"DiscreteModel: unknown method {method!r}; "
-                             f"allowed: {DISCRETIZATIONS}")
+                             f"allowed: {MODEL_DISCRETIZATIONS}")
+        self.p = p
         self.T = float(T)
         self.method = method
-        v = np.diag(viscous_matrix(p))  # V is diagonal (viscous_matrix)
-        self._v_xy, self._v_phi = float(v[0]), float(v[2])
+        self._viscous = viscous_matrix(p)
         self._c = gyro_coefficient(p)
+        v = np.diag(self._viscous)  # V is diagonal (viscous_matrix)
+        self._v_xy, self._v_phi = float(v[0]), float(v[2])
         self._b0 = input_matrix(0.0, p)
+
+    def linearized(self, phi: float, vphi: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(A, B)`` of :func:`linearize` at heading ``phi`` and yaw rate ``vphi``."""
+        A = np.zeros((N_X, N_X))
+        A[0:3, 3:6] = np.eye(3)
+        A[3:6, 3:6] = -(self._c * vphi * _GYRO_S + self._viscous)
+        B = np.zeros((N_X, N_U))
+        B[3:6, :] = input_matrix(phi, self.p)
+        return A, B
 
     def __call__(self, phi: float, vphi: float) -> tuple[np.ndarray, np.ndarray]:
         """``(G, H)``, (6, 6) and (6, 4), at heading ``phi`` and yaw rate ``vphi``."""
+        if self.method != "zoh-closed":
+            return discretize(*self.linearized(phi, vphi), self.T, self.method)
         T = self.T
         b_v = rotation(phi) @ self._b0
-        G = np.eye(N_X)
-        H = np.zeros((N_X, N_U))
-        if self.method == "euler":
-            M = _planar(complex(self._v_xy, -self._c * vphi), complex(self._v_phi))
-            G[0:3, 3:6] = T * np.eye(3)
-            G[3:6, 3:6] -= T * M
-            H[3:6] = T * b_v
-            return G, H
         e, p1, p2 = _phi_functions(complex(-self._v_xy * T, self._c * vphi * T), T)
         e3, p13, p23 = _phi_functions(complex(-self._v_phi * T), T)
         phi1 = _planar(p1, p13)
+        G = np.eye(N_X)
         G[0:3, 3:6] = phi1
         G[3:6, 3:6] = _planar(e, e3)
+        H = np.zeros((N_X, N_U))
         H[0:3] = _planar(p2, p23) @ b_v
         H[3:6] = phi1 @ b_v
         return G, H

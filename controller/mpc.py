@@ -45,6 +45,10 @@ from plant_fmu.reference import RobotParams
 U_MAX_FLOOR = 1e-6
 """Smallest input bound [N m], for a wheel whose Coulomb friction uses up the torque limit."""
 
+DAQP_PRIMAL_TOL = 1e-9
+"""DAQP's primal feasibility tolerance [N m, m/s] on the fast path (its default 1e-6 lets a
+constraint outside its active set be violated by that much, moving the inputs by ~1e-6)."""
+
 OK_STATUSES = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
 """CVXPY statuses accepted as a usable solution."""
 
@@ -300,7 +304,7 @@ class MPC:
                          d: np.ndarray) -> MPCSolution:
         """The same QP through :class:`controller.condensed.CondensedQP` and DAQP."""
         assert self.condensed is not None
-        out = self.condensed.solve(values)
+        out = self.condensed.solve(values, primal_tol=DAQP_PRIMAL_TOL)
         if out.values is None:
             reason = DAQP_EXIT_FLAGS.get(out.flag, "unknown")
             return self._fail(f"solver status: DAQP exit flag {out.flag} ({reason})",

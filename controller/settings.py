@@ -114,8 +114,9 @@ class MPCSettings(Settings):
     v_max: Positive = Field(2.0, description="soft bound on |vx|, |vy| [m/s]")
     vphi_max: Positive = Field(3.0, description="soft bound on |vphi| [rad/s]")
     slack_weight: Positive = Field(1e4, description="L1 weight of the soft-bound slack")
-    discretization: Literal["euler", "zoh"] = Field(
-        "zoh", description="euler (eq. 16) or exact zero-order hold")
+    discretization: Literal["euler", "zoh", "zoh-closed"] = Field(
+        "zoh", description="euler (eq. 16), exact zero-order hold (matrix exponential) or "
+        "the same in closed form (cheaper, equal to rounding)")
     solver: str = Field("CLARABEL", description=(
         f"{FAST_SOLVER}: the condensed QP through DAQP's own API (fast); any other: a solver "
         "CVXPY has installed (CLARABEL: the reference)"))

@@ -7,9 +7,7 @@ leaves a readable log), set ``tau1..tau4`` and the disturbance ``fx fy fw``, ``d
 
 from __future__ import annotations
 
-import csv
 import errno
-import io
 import shutil
 import tempfile
 import time
@@ -199,11 +197,14 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
                     cpu += time.process_time() - c0
                     pending.append(res.tau)
                     tau = pending.popleft()
+                    values = np.concatenate([
+                        meas.pose, outputs[3:6], pose_ref[k], tau, meas.wheel_speed,
+                        meas.theta, disturbance[k], res.f_hat, outputs[0:3]]).tolist()
                     rows.write([
-                        f"{times[k]:.10g}", *meas.pose, *outputs[3:6], *pose_ref[k], *tau,
-                        *meas.wheel_speed, *meas.theta, *disturbance[k], *res.f_hat,
-                        int(res.triggered), int(res.qp_failed),
-                        "" if res.solve_ms is None else f"{res.solve_ms:.4f}", *outputs[0:3],
+                        f"{times[k]:.10g}", *map(repr, values[:-3]),
+                        "1" if res.triggered else "0", "1" if res.qp_failed else "0",
+                        "" if res.solve_ms is None else f"{res.solve_ms:.4f}",
+                        *map(repr, values[-3:]),
                     ])
                     try:
                         plant.step([*tau, *disturbance[k]], times[k], sim.step)
@@ -240,19 +241,18 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
 class _RowWriter:
     """CSV rows onto an unbuffered file, one write per row: a row reaches the file system at
     once (an interrupted run leaves a readable log), and a refused or short write is cut back
-    to the last whole row (:meth:`cut`)."""
+    to the last whole row (:meth:`cut`).
+
+    A row is a list of fields already formatted, numbers as ``repr`` of a float, which is
+    what :mod:`csv` writes for them (so the log is byte for byte what a ``csv.writer``
+    wrote, without its per-row machinery); no field may need quoting."""
 
     def __init__(self, fh) -> None:
         self.fh = fh
         self.whole = 0  # bytes of the file that hold whole rows
-        self._text = io.StringIO()
-        self._csv = csv.writer(self._text)
 
-    def write(self, row: list) -> None:
-        self._text.seek(0)
-        self._text.truncate()
-        self._csv.writerow(row)
-        data = self._text.getvalue().encode()
+    def write(self, row: list[str]) -> None:
+        data = (",".join(row) + "\r\n").encode()
         written = self.fh.write(data)
         if written != len(data):
             raise OSError(errno.ENOSPC, "short write (file system full?)")

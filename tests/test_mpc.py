@@ -15,6 +15,7 @@ import scipy.linalg
 from scipy.integrate import solve_ivp
 
 from controller.model import (
+    DiscreteModel,
     discretize,
     disturbance_offset,
     linearize,
@@ -101,6 +102,34 @@ def test_zoh_matches_expm_of_augmented_matrix() -> None:
     np.testing.assert_allclose(He, T * B)
     with pytest.raises(ValueError, match="unknown method"):
         discretize(A, B, T, "tustin")
+
+
+@pytest.mark.parametrize("variant", [0, 1])
+def test_discrete_model_is_the_reference_discretization(variant: int) -> None:
+    # What MPC.solve uses: "euler" and "zoh" are linearize + discretize bit for bit, and
+    # "zoh" (scipy expm of the augmented matrix) is python-control's c2d bit for bit, so the
+    # cheaper path changes no result; "zoh-closed" equals them to rounding, also at
+    # D_theta = 0 (mu = 0 at vphi = 0: its series branch).
+    import control
+
+    rng = np.random.default_rng(variant)
+    for p in (RobotParams(model_variant=variant), replace(RobotParams(), D_theta=0.0)):
+        models = {m: DiscreteModel(p, T, m) for m in ("euler", "zoh", "zoh-closed")}
+        for x in rng.normal(size=(20, 6)) * [1.0, 1.0, 3.0, 0.5, 0.5, 2.0]:
+            x[5] = 0.0 if x[0] > 1.0 else x[5]
+            A, B = linearize(x, p)
+            for method in ("euler", "zoh"):
+                G, H = models[method](x[2], x[5])
+                G2, H2 = discretize(A, B, T, method)
+                assert np.array_equal(G, G2) and np.array_equal(H, H2)
+            c2d = control.c2d(control.ss(A, B, np.eye(6), np.zeros((6, 4))), T, method="zoh")
+            G, H = models["zoh"](x[2], x[5])
+            assert np.array_equal(G, c2d.A) and np.array_equal(H, c2d.B)
+            Gc, Hc = models["zoh-closed"](x[2], x[5])
+            np.testing.assert_allclose(Gc, G, rtol=0, atol=1e-14)
+            np.testing.assert_allclose(Hc, H, rtol=0, atol=1e-14)
+    with pytest.raises(ValueError, match="unknown method"):
+        DiscreteModel(RobotParams(), T, "tustin")
 
 
 @pytest.mark.parametrize("variant", [0, 1])

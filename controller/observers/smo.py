@@ -31,6 +31,7 @@ overflow; ``|s|`` or ``|f_hat|`` above ``divergence_limit`` (1e3) or non-finite 
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -69,6 +70,7 @@ class SlidingModeObserver(DisturbanceObserver):
         s = self.Settings(k1=k1, k2=k2, k3=k3, substeps=substeps)
         self.k1, self.k2, self.k3 = np.array(s.k1), np.array(s.k2), np.array(s.k3)
         self.substeps = s.substeps
+        self._gains = list(zip(s.k1, s.k2, s.k3, strict=True))  # per component, floats
         self.exponent_limit = float(exponent_limit)
         self.z_hat = np.zeros(3)  # estimated pose (eq. 28), heading continuous
         self.s = np.zeros(3)  # sliding variable at the last sample (eq. 27)
@@ -85,9 +87,10 @@ class SlidingModeObserver(DisturbanceObserver):
 
         Explicit Euler on the error is monotone below 1, oscillatory between 1 and 2 and
         unstable above 2.  ``s`` defaults to 0 (the small-error linearisation)."""
-        s = np.zeros(3) if s is None else np.asarray(s, dtype=float)
-        rate = self.k1 * self.k2 * np.exp(np.minimum(self.k2 * s, self.exponent_limit))
-        return float(np.max(rate) * dt / self.substeps)
+        s = [0.0] * 3 if s is None else np.asarray(s, dtype=float).tolist()
+        rate = max(k1 * k2 * math.exp(min(k2 * si, self.exponent_limit))
+                   for (k1, k2, _), si in zip(self._gains, s, strict=True))
+        return rate * dt / self.substeps
 
     def _reset(self, z: np.ndarray) -> None:
         self.z_hat = z.copy()
@@ -106,14 +109,29 @@ class SlidingModeObserver(DisturbanceObserver):
         u = self._body_velocity(w)  # J_r w, body frame
         fractions = np.arange(n) / n
         phi_mid = self._interpolated_heading(z_prev, z_new, fractions + 0.5 / n)
-        delta = z_new - z_prev
-        z_hat = self.z_hat
-        for j in range(n):
-            z_meas = z_prev + fractions[j] * delta  # measured pose, linearly interpolated
-            s = z_meas - z_hat  # eq. (27)
-            z_hat = z_hat + h * (self._rotation(phi_mid[j]) @ u + self.injection(s))  # (28)
-            if not np.all(np.isfinite(z_hat)):
-                break
+        # per sub-step: R(phi_mid) u (world frame; a stack of R(phi) of eq. 3, multiplied
+        # like one) and the measured pose, linearly interpolated; then eq. (27)-(28) per
+        # component in floats (the components couple only through these inputs, and numpy
+        # per 3-vector costs more than the arithmetic), with numpy's expm1 (its own
+        # implementation: the same results as before)
+        cos, sin = np.cos(phi_mid), np.sin(phi_mid)
+        turn = np.zeros((n, 3, 3))
+        turn[:, 0, 0] = turn[:, 1, 1] = cos
+        turn[:, 0, 1], turn[:, 1, 0] = -sin, sin
+        turn[:, 2, 2] = 1.0
+        drift = (turn @ u).T.tolist()
+        z_meas = (z_prev + fractions[:, None] * (z_new - z_prev)).T.tolist()
+        z_hat = self.z_hat.tolist()
+        limit = self.exponent_limit
+        expm1 = np.expm1
+        for i, (k1, k2, k3) in enumerate(self._gains):
+            zh = z_hat[i]
+            for zm, dr in zip(z_meas[i], drift[i], strict=True):
+                e = zm - zh  # eq. (27)
+                zh += h * (dr + (k1 * float(expm1(min(k2 * e, limit)))
+                                 + k3 * ((e > 0.0) - (e < 0.0))))  # eq. (28)
+            z_hat[i] = zh
+        z_hat = np.array(z_hat)
         self.z_hat = z_hat
         self.s = z_new - z_hat
         # eq. (31): D^-1 = R(phi)^T with the measured heading at t

@@ -1,0 +1,224 @@
+"""The fast MPC solve path (``controller.solver = "DAQP"``, docs/design.md §4.2a) against the
+CVXPY + Clarabel reference: the compiled QP condensed onto inputs and slacks, solved by DAQP.
+
+Real solvers and the real FMU. Tolerances named: Clarabel's defaults stop at a duality gap of
+1e-8 (``tol_gap_abs``, ``tol_gap_rel``) and residuals of 1e-8 (``tol_feas``), which moves the
+first input by up to ~1e-5 N m on these QPs; the per-QP comparison therefore solves the
+reference at 1e-12 (:data:`TIGHT`). DAQP is an active-set method: its solution is exact for
+its active set, with primal feasibility to 1e-6 (``primal_tol``, default) on constraints
+outside it.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import daqp
+import numpy as np
+import pandas as pd
+import pytest
+from threadpoolctl import threadpool_limits
+
+from controller.mpc import MPC
+from controller.names import PAPER_CONTROLLERS
+from controller.settings import MPCSettings
+from mwmr.master import run_scenario
+from plant_fmu.reference import RobotParams
+from scenarios.loader import load_scenario, scenario_path
+
+TIGHT = dict(tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12, tol_ktratio=1e-10)
+"""Clarabel settings of the tight reference solves."""
+EXACT_ACTIVE = 1e-9
+"""DAQP's solution is on a bound when within this of it (active-set method: exact)."""
+AGREE = 1e-6
+"""Inputs agree within this [N m]; the reference then is within this of DAQP's bounds."""
+IAE_TOLERANCE = 1e-6
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_blas_thread():
+    """One BLAS thread, as in a run (mwmr/master.py): on 6 x 6 matrices more threads only
+    add synchronization (on a busy machine a 10 x 10 expm then takes milliseconds)."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+def tight_reference(settings: MPCSettings | None = None) -> MPC:
+    """The reference MPC (CVXPY + Clarabel) solving at :data:`TIGHT` tolerances."""
+    mpc = MPC(RobotParams(), settings or MPCSettings(solver="CLARABEL"))
+    mpc.problem.solve = functools.partial(mpc.problem.solve, **TIGHT)
+    return mpc
+
+
+@pytest.fixture(scope="module")
+def fast_runs(fmu_path) -> tuple[dict[str, pd.DataFrame], list[tuple]]:
+    """The paper comparison's six controllers on the 160 s lemniscate with the fast path:
+    their logs and the inputs of every MPC solve (closed-loop QPs)."""
+    scenario = load_scenario(scenario_path("lemniscate"), ["controller.solver=DAQP"])
+    inputs: list[tuple] = []
+    solve = MPC.solve
+
+    def recording(self, x0, reference, u_prev, f_hat=None):
+        inputs.append((np.array(x0), np.array(reference), np.array(u_prev),
+                       None if f_hat is None else np.array(f_hat)))
+        return solve(self, x0, reference, u_prev, f_hat)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(MPC, "solve", recording)
+        logs = {name: run_scenario(scenario, name, progress=False, fmu=fmu_path).log
+                for name in PAPER_CONTROLLERS}
+    return logs, inputs
+
+
+def active_set(mpc: MPC, u: np.ndarray, u_prev: np.ndarray, x_pred: np.ndarray,
+               slack: float, tol: float) -> set:
+    """The bounds of eq. (18) the solution sits on (within ``tol``)."""
+    s = mpc.settings
+    du = np.diff(np.vstack([u_prev, u]), axis=0)
+    v_max = np.array([s.v_max, s.v_max, s.vphi_max])
+    out = {("u", j, i, np.sign(u[j, i])) for j, i in zip(*np.nonzero(
+        np.abs(u) >= mpc.u_max - tol), strict=True)}
+    out |= {("du", j, i, np.sign(du[j, i])) for j, i in zip(*np.nonzero(
+        np.abs(du) >= s.du_max - tol), strict=True)}
+    out |= {("v", j, i) for j, i in zip(*np.nonzero(
+        np.abs(x_pred[1:, 3:6]) >= v_max - tol), strict=True)}
+    return out | ({"slack"} if slack > tol else set())
+
+
+def violation(mpc: MPC, u: np.ndarray, u_prev: np.ndarray, x_pred: np.ndarray,
+              slack: float) -> float:
+    """Largest violation of the bounds of eq. (18) by a solution (0 when feasible)."""
+    s = mpc.settings
+    du = np.diff(np.vstack([u_prev, u]), axis=0)
+    v_max = np.array([s.v_max, s.v_max, s.vphi_max]) + slack
+    return max(0.0, (np.abs(u) - mpc.u_max).max(), (np.abs(du) - s.du_max).max(),
+               (np.abs(x_pred[1:, 3:6]) - v_max).max())
+
+
+def test_500_closed_loop_qps_agree_with_clarabel(fast_runs):
+    """The inputs (the first one and the rest) within 1e-6 N m and the same active bounds,
+    or else the fast solution is
+    the better one: feasible (1e-9) with a lower cost than Clarabel's. That happens where
+    the optimum is weakly determined (nearly active bounds): Clarabel at 1e-12 stays up to
+    4.5e-6 N m inside a bound that DAQP's exact active-set solution sits on (measured 4 of
+    500 QPs, its cost higher by 1e-9..4e-8)."""
+    _, inputs = fast_runs
+    assert len(inputs) > 4000  # 1600 + 1503 + 727 + 325 + 330 + 330 solves
+    picked = [inputs[i] for i in np.linspace(0, len(inputs) - 1, 500).astype(int)]
+    fast = MPC(RobotParams(), MPCSettings(solver="DAQP"))
+    ref = tight_reference()
+    agree = n_active = 0
+    for x0, reference, u_prev, f_hat in picked:
+        a = ref.solve(x0, reference, u_prev, f_hat)
+        b = fast.solve(x0, reference, u_prev, f_hat)
+        assert a.ok and b.ok, (a.status, b.status)
+        assert b.status == "optimal" and b.max_slack is not None
+        np.testing.assert_array_equal(b.G, a.G)  # one model for both paths
+        assert violation(fast, b.u, u_prev, b.x_pred, b.max_slack) <= 1e-9
+        active = active_set(fast, b.u, u_prev, b.x_pred, b.max_slack, EXACT_ACTIVE)
+        if np.abs(a.u - b.u).max() <= AGREE:  # the first input and the rest of the plan
+            agree += 1
+            n_active += bool(active)
+            assert active == active_set(ref, a.u, u_prev, a.x_pred, a.max_slack, AGREE)
+            np.testing.assert_allclose(b.x_pred, a.x_pred, rtol=0, atol=1e-6)
+            assert b.cost == pytest.approx(a.cost, rel=1e-8, abs=1e-8)
+        else:
+            assert b.cost < a.cost, (a.u[0] - b.u[0], a.cost - b.cost)
+    assert agree >= 490, agree
+    assert n_active >= 10  # measured 18: the runs' starts saturate the inputs
+
+
+def test_fast_path_follows_the_compiled_problem() -> None:
+    # Other weights, bounds, horizon and discretization: the condensed QP is read from CVXPY's
+    # compiled problem, so it follows any settings, including an active soft velocity bound.
+    settings = dict(horizon=8, Q=(10.0, 20.0, 5.0, 1.0, 2.0, 3.0), R=(0.5, 0.1, 0.2, 0.3),
+                    du_max=0.4, v_max=0.3, vphi_max=0.2, discretization="euler")
+    fast = MPC(RobotParams(), MPCSettings(solver="DAQP", **settings))
+    ref = tight_reference(MPCSettings(**settings))
+    x0 = np.array([0.5, -0.2, 0.4, 0.6, 0.1, 0.3])  # above v_max: the slack is positive
+    reference = np.tile(np.array([1.0, 0.5, 0.0, 0.0, 0.0, 0.0]), (8, 1))
+    u_prev = np.array([0.3, -0.2, 0.1, 0.0])
+    a = ref.solve(x0, reference, u_prev, np.array([0.05, -0.02, 0.01]))
+    b = fast.solve(x0, reference, u_prev, np.array([0.05, -0.02, 0.01]))
+    assert a.ok and b.ok
+    assert a.max_slack > 0.1
+    np.testing.assert_allclose(b.u, a.u, atol=1e-6)
+    np.testing.assert_allclose(b.x_pred, a.x_pred, atol=1e-6)
+    assert b.max_slack == pytest.approx(a.max_slack, abs=1e-6)
+    assert b.cost == pytest.approx(a.cost, rel=1e-8)
+
+
+def test_failures_are_reported_not_raised(monkeypatch: pytest.MonkeyPatch) -> None:
+    fast = MPC(RobotParams(), MPCSettings(solver="DAQP"))
+    x0 = np.array([1.0, 0.5, 0.3, 0.1, 0.0, 0.05])
+    reference = np.tile(x0, (5, 1))
+    # Infeasible: |u_prev| = 5 N m is more than u_max + du_max away from any allowed u_0.
+    sol = fast.solve(x0, reference, np.full(4, 5.0))
+    assert not sol.ok and sol.u is None
+    assert sol.status == "solver status: DAQP exit flag -1 (infeasible)"
+    # Non-finite input: caught before any solver work.
+    bad = x0.copy()
+    bad[5] = np.nan
+    sol = fast.solve(bad, reference, np.zeros(4))
+    assert not sol.ok and "x0 has non-finite entries" in sol.status and sol.solve_ms == 0.0
+    # A non-finite result with an "optimal" flag (injected: DAQP does not produce one here).
+    monkeypatch.setattr(daqp, "solve", lambda H, f, A, bu, bl, **k: (
+        np.full(len(f), np.nan), 0.0, 1, {"lam": np.zeros(len(bu))}))
+    sol = fast.solve(x0, reference, np.zeros(4))
+    assert not sol.ok and sol.status == "non-finite solution (DAQP exit flag 1)"
+    monkeypatch.undo()
+    assert fast.solve(x0, reference, np.zeros(4)).ok
+
+
+def test_solver_setting_lists_the_accepted_values() -> None:
+    assert MPCSettings(solver="daqp").solver == "DAQP"
+    with pytest.raises(ValueError, match=r"expected DAQP \(the condensed QP\) or a solver "
+                       r"CVXPY has installed: CLARABEL, .*OSQP"):
+        MPCSettings(solver="qpoases")
+
+
+@pytest.mark.parametrize("name", PAPER_CONTROLLERS)
+def test_table1_fast_path_same_triggers(fast_runs, paper_comparison_logs, name):
+    fast, ref = fast_runs[0][name], paper_comparison_logs[name]
+    np.testing.assert_array_equal(fast.triggered.to_numpy(), ref.triggered.to_numpy())
+
+
+def iae_difference(a: pd.DataFrame, b: pd.DataFrame, step: float = 0.1) -> float:
+    return max(abs(np.abs(a[f"{ax}_true"] - a[f"{ax}_ref"]).sum()
+                   - np.abs(b[f"{ax}_true"] - b[f"{ax}_ref"]).sum()) * step
+               for ax in ("x", "y", "phi"))
+
+
+NOT_WITHIN = {
+    "hetmpc": "IAE differs by 4.6e-6 (phi)",
+    "smo-hetmpc": "IAE differs by 3e-5 / 1e-4 / 2.7e-3 (x / y / phi)",
+}
+
+
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=(
+        f"Not reached: {NOT_WITHIN[n]} from the reference at Clarabel's default tolerances "
+        "(1e-8), which is itself that far from Clarabel at 1e-12; the fast path agrees with "
+        "the tight reference (test_fast_path_equals_tight_reference, bench/bench_e2e.py)")))
+    if n in NOT_WITHIN else n for n in PAPER_CONTROLLERS])
+def test_table1_fast_path_iae_within_1e6(fast_runs, paper_comparison_logs, name):
+    assert iae_difference(fast_runs[0][name], paper_comparison_logs[name]) <= IAE_TOLERANCE
+
+
+@pytest.mark.parametrize("name", ["hetmpc", "smo-hetmpc"])
+def test_fast_path_equals_tight_reference(fast_runs, fmu_path, monkeypatch, name):
+    """The two controllers outside 1e-6 above, over the first 30 s (where SMO-HETMPC's run
+    separates: at the first steps K3 sgn(s_phi) of eq. 28 sees s_phi ~ 1e-10, whose sign
+    follows the first solve's rounding), against Clarabel at 1e-12."""
+    init = MPC.__init__
+
+    def tight(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        self.problem.solve = functools.partial(self.problem.solve, **TIGHT)
+
+    monkeypatch.setattr(MPC, "__init__", tight)
+    scenario = load_scenario(scenario_path("lemniscate"), ["simulation.duration=30"])
+    ref = run_scenario(scenario, name, progress=False, fmu=fmu_path).log
+    fast = fast_runs[0][name].iloc[:len(ref)]
+    np.testing.assert_array_equal(fast.triggered.to_numpy(), ref.triggered.to_numpy())
+    assert iae_difference(fast, ref) <= IAE_TOLERANCE  # measured 1e-13 (smo), 1e-8 (het)
