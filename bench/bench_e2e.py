@@ -1,6 +1,7 @@
 """End-to-end cost of the 160 s lemniscate per controller and MPC solve path (one process).
 
 Usage: python bench/bench_e2e.py [--repeat 3] [--solvers CLARABEL DAQP] [--controllers ...]
+[--clarabel-tol 1e-12]
 
 Per controller and ``controller.solver`` (CLARABEL, through CVXPY: the reference and anchor;
 DAQP: the condensed QP, docs/design.md §4.2a), medians over the repeats of: wall time,
@@ -18,6 +19,7 @@ tests/test_condensed.py).
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import time
 
@@ -25,6 +27,7 @@ import numpy as np
 
 import controller.compose as compose
 import plant_fmu.instance as instance
+from controller.mpc import MPC
 from controller.names import PAPER_CONTROLLERS
 from mwmr.master import run_scenario
 from plant_fmu.build import fmu_path
@@ -77,6 +80,19 @@ class StepTimer:
         self.controller_wall = self.fmu_wall = 0.0
 
 
+def tighten(tol: float) -> None:
+    """Every CVXPY solve of the MPC with Clarabel gap and feasibility tolerances ``tol``."""
+    init = MPC.__init__
+
+    def tight(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        self.problem.solve = functools.partial(self.problem.solve, tol_gap_abs=tol,
+                                               tol_gap_rel=tol, tol_feas=tol,
+                                               tol_ktratio=100 * tol)
+
+    MPC.__init__ = tight
+
+
 def median_us(values: list[float]) -> float:
     return float(np.median(values)) * 1e6 if values else float("nan")
 
@@ -86,7 +102,12 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--solvers", nargs="+", default=["CLARABEL", "DAQP"])
     ap.add_argument("--controllers", nargs="+", default=list(PAPER_CONTROLLERS))
+    ap.add_argument("--clarabel-tol", type=float, default=None,
+                    help="solve CLARABEL at this gap and feasibility tolerance instead of its "
+                    "defaults (1e-8), e.g. 1e-12: the reference to the rounding level")
     args = ap.parse_args()
+    if args.clarabel_tol is not None:
+        tighten(args.clarabel_tol)
     fmu = fmu_path()
     timer = StepTimer()
     logs: dict[tuple[str, str], object] = {}

@@ -192,9 +192,11 @@ class CondensedQP:
         self._affine = sp.csr_array(np.vstack([b_map(rows_s).toarray(), rhs_in, qw,
                                                cost_lin[None, :]]))
         self._n = (nx, nk, ineq_rows.size)
-        # kept variables with a linear cost only (the slacks): their Hessian block is zero
-        self._linear = np.flatnonzero(~pw[nx:].any(axis=1) & ~pw[:, nx:].any(axis=0))
-        self._quadratic = np.setdiff1d(np.arange(nk), self._linear)
+        # kept variables with a linear cost only (the slacks), if they come last: their
+        # Hessian block is zero
+        linear = ~pw[nx:].any(axis=1) & ~pw[:, nx:].any(axis=0)
+        nq = nk - int(linear[::-1].cumprod().sum())  # the trailing linear ones
+        self._quadratic, self._linear = slice(0, nq), slice(nq, nk)
 
         # the maps must reproduce CVXPY's own data at the current values (at a random w)
         th = self.theta()
@@ -245,12 +247,12 @@ class CondensedQP:
         """
         lin, quad = self._linear, self._quadratic
         gen_lower = np.full(bu_gen.size, -DAQP_INF)
-        if lin.size and np.all(lower[lin] > -DAQP_INF):
+        if lin.start < lin.stop and np.all(lower[lin] > -DAQP_INF):
             k = np.zeros(fc.size)
             k[lin] = lower[lin]
             a_q = np.ascontiguousarray(ac[:, quad])
-            h_q = np.ascontiguousarray(hc[np.ix_(quad, quad)])
-            f_q = fc[quad] + hc[np.ix_(quad, lin)] @ k[lin]
+            h_q = np.ascontiguousarray(hc[quad, quad])
+            f_q = fc[quad] + hc[quad, lin] @ k[lin]
             bu_q = np.concatenate([upper[quad], bu_gen - ac[:, lin] @ k[lin]])
             bl_q = np.concatenate([lower[quad], gen_lower])
             t0 = time.perf_counter()
@@ -258,7 +260,7 @@ class CondensedQP:
             elapsed = time.perf_counter() - t0
             if flag == 1:
                 k[quad] = kq
-                reduced = fc[lin] + hc[lin] @ k + ac[:, lin].T @ info["lam"][quad.size:]
+                reduced = fc[lin] + hc[lin] @ k + ac[:, lin].T @ info["lam"][quad.stop:]
                 if np.all(reduced >= -REDUCED_COST_TOL * max(1.0, np.abs(fc[lin]).max())):
                     return k, 1, elapsed * 1e3
         else:
