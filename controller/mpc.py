@@ -1,4 +1,6 @@
-"""The LTV MPC of eq. (15)-(18): one CVXPY problem (DPP, compiled once), solved by Clarabel.
+"""The LTV MPC of eq. (15)-(18): one CVXPY problem (DPP, compiled once), solved by Clarabel
+through CVXPY (the reference) or, with ``solver = "DAQP"``, condensed from CVXPY's compiled
+problem and solved by DAQP without CVXPY work per solve (docs/design.md §4.2a).
 
 At each trigger instant ``t_k`` the prediction model of :mod:`controller.model` is linearized
 at the measured state and discretized, and the quadratic program
@@ -58,8 +60,9 @@ class MPCSolution:
     """Result of one MPC solve.
 
     ok: a usable optimum was found (status optimal or optimal_inaccurate, all finite);
-    status: the CVXPY status, or the reason of a failure; solve_ms: wall time of
-    ``problem.solve`` [ms] (0.0 when the solver was not called, e.g. invalid input);
+    status: the CVXPY status (``optimal`` for DAQP's exit flag 1), or the reason of a failure;
+    solve_ms: wall time of ``problem.solve``, or of the ``daqp.solve`` calls [ms] (0.0 when
+    the solver was not called, e.g. invalid input);
     u: (Np, 4) optimal inputs ``u*(t_k + j | t_k)``, j = 0..Np-1 (``tau = u + Fc_hat``);
     x_pred: (Np + 1, 6) predicted states, ``x_pred[0] = x(t_k)``; cost: optimal value of (17);
     max_slack: largest slack of the soft velocity bounds (0 when they hold); G, H, d: the
@@ -103,6 +106,9 @@ class MPC:
         :data:`U_MAX_FLOOR`.
     problem : cvxpy.Problem
         The compiled QP.
+    condensed : CondensedQP or None
+        With ``solver = "DAQP"``: the compiled QP condensed onto inputs and slacks
+        (:mod:`controller.condensed`); ``solve`` then uses it instead of ``problem.solve``.
     """
 
     def __init__(self, params: RobotParams, settings: MPCSettings | None = None,
