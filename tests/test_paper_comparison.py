@@ -131,3 +131,25 @@ def test_montecarlo_dask_equals_serial(tmp_path):
 def test_montecarlo_bad_trials_exits_2(capsys, tmp_path):
     assert main(["montecarlo", "lemniscate", "--trials", "0", "--out", str(tmp_path)]) == 2
     assert "--trials" in capsys.readouterr().err
+
+
+#: The README's Table 1 (ours): triggers, IAE x / y (2 decimals), ISE x / y (3 decimals)
+README_TABLE1 = {
+    "mpc": (1600, 12.38, 12.39, 1.366, 1.304),
+    "etmpc": (1503, 12.43, 12.46, 1.369, 1.309),
+    "hetmpc": (727, 16.21, 16.26, 2.233, 2.150),
+    "eso-etmpc": (325, 1.74, 1.41, 0.112, 0.021),
+    "smo-hetmpc": (330, 1.04, 0.69, 0.106, 0.005),
+    "ekf-hetmpc": (330, 0.94, 0.59, 0.105, 0.004),
+}
+
+
+@pytest.mark.parametrize("name", list(README_TABLE1))
+def test_table1_is_the_published_one(paper_comparison, name):
+    """Speed work must not change results: the default path still gives the README's Table 1
+    at its printed precision (docs/design.md §4.2a)."""
+    triggers, iae_x, iae_y, ise_x, ise_y = README_TABLE1[name]
+    m = paper_comparison[name]
+    assert m["triggers"] == triggers
+    assert (m["iae"]["x"], m["iae"]["y"]) == pytest.approx((iae_x, iae_y), abs=0.005)
+    assert (m["ise"]["x"], m["ise"]["y"]) == pytest.approx((ise_x, ise_y), abs=0.0005)
