@@ -46,10 +46,12 @@ def _log_row(row: dict) -> list:
 
     The master has no sensor model: the measured pose is the plant's pose.
     """
-    values = {**row, "x_true": row["x"], "y_true": row["y"], "phi_true": row["phi"]}
-    values["triggered"], values["qp_failed"] = int(row["triggered"]), int(row["qp_failed"])
+    values = {k: repr(float(v)) for k, v in row.items()}
+    values.update(x_true=values["x"], y_true=values["y"], phi_true=values["phi"])
+    triggered = int(row["triggered"])
+    values["triggered"], values["qp_failed"] = str(triggered), str(int(row["qp_failed"]))
     values["time"] = f"{row['time']:.10g}"
-    values["solve_ms"] = f"{row['solve_ms']:.4f}" if values["triggered"] else ""
+    values["solve_ms"] = f"{row['solve_ms']:.4f}" if triggered else ""
     return [values[c] for c in LOG_COLUMNS]
 
 

@@ -276,7 +276,11 @@ def montecarlo(
 
 
 def _cell(value) -> str:
-    """A trials.csv cell: empty for a missing value, full precision for a number."""
+    """A trials.csv cell: empty for a missing value, full precision for a number, an error
+    message quoted as CSV quotes it."""
     if value is None or (isinstance(value, float) and np.isnan(value)):
         return ""
-    return repr(value) if isinstance(value, float) else str(value)
+    text = repr(float(value)) if isinstance(value, float) else str(value)
+    if any(c in text for c in ',"\r\n'):
+        text = '"' + text.replace('"', '""') + '"'
+    return text
