@@ -1,15 +1,21 @@
 """Cost of one co-simulation step of the plant FMU through fmpy.fmi2.FMU2Slave.
 
-One iteration = setReal of the 7 inputs + doStep (T = 0.1 s, h_max = 1 ms, i.e. 100 RK4
-sub-steps, docs/design.md §3) + getReal of the 14 outputs, timed with perf_counter_ns.
-Two ways of calling are measured:
+One iteration = setReal of the 7 inputs + doStep (T = 0.1 s) + getReal of the 14 outputs,
+timed with perf_counter_ns. Three ways of calling are measured:
 
 * ``api``: FMU2Slave.setReal / doStep / getReal (fmpy builds ctypes arrays on every call);
 * ``raw``: FMU2Slave.fmi2SetReal / fmi2DoStep / fmi2GetReal on preallocated ctypes arrays,
   the cheapest a Python master can do;
 * ``doStep``: the doStep call alone (the C integration plus one ctypes call).
 
-Usage: python bench/bench_fmu_step.py [--steps 2000] [--warmup 200] [--h-max 0.001]
+Each is measured for the FMU's default integrator (Dormand-Prince 5(4) with step-size
+control, docs/design.md §3.3) and, in the same run, for the anchor: the former fixed-step
+RK4 with h_max = 1 ms (``rel_tol = 0``). Two motions: ``moving`` (torques within 2 N m that
+keep the robot moving, wheels reversing now and then) and ``creeping`` (0.05 N m on every
+wheel, below Coulomb friction: the wheels sit in the stiff zone of tanh(w / w_eps), where an
+explicit integrator is held to its stability limit).
+
+Usage: python bench/bench_fmu_step.py [--steps 2000] [--warmup 200]
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import ctypes
 import math
 import tempfile
 import time
+from collections.abc import Callable
 
 import numpy as np
 from fmpy import extract, read_model_description
@@ -26,14 +33,29 @@ from fmpy.fmi2 import FMU2Slave
 
 from plant_fmu.build import build_fmu
 from plant_fmu.instance import INPUTS, OUTPUTS
+from plant_fmu.reference import PARAMETER
 
 T = 0.1
+TARGET_US = 20.0
+#: integrator settings: the default and the anchor (fixed-step RK4, the FMU before rel_tol)
+SETTINGS = {
+    "default": {},
+    "RK4 1 ms": {"rel_tol": 0.0, "h_max": 1e-3},
+}
 
 
-def _inputs(k: int) -> list[float]:
+def moving(k: int) -> list[float]:
     """Torques within 2 N m that keep the robot moving, small disturbances."""
     t = k * T
     return [1.5 * math.sin(0.3 * t + i) for i in range(4)] + [0.02, -0.01, 0.005]
+
+
+def creeping(_k: int) -> list[float]:
+    """0.05 N m per wheel, below every wheel's Coulomb torque: the wheels barely turn."""
+    return [0.05] * 4 + [0.0] * 3
+
+
+MOTIONS: dict[str, Callable[[int], list[float]]] = {"moving": moving, "creeping": creeping}
 
 
 def _stats(ns: list[int]) -> tuple[float, float]:
@@ -41,58 +63,67 @@ def _stats(ns: list[int]) -> tuple[float, float]:
     return float(np.median(us)), float(np.percentile(us, 95))
 
 
-def run(steps: int, warmup: int, h_max: float) -> dict[str, tuple[float, float]]:
-    """Time the three variants; returns {variant: (median_us, p95_us)}."""
+def _time(fmu: FMU2Slave, vr: dict[str, int], variant: str, inputs: Callable[[int], list[float]],
+          steps: int, warmup: int) -> list[int]:
+    ivr, ovr = [vr[n] for n in INPUTS], [vr[n] for n in OUTPUTS]
+    c_ivr = (ctypes.c_uint * len(ivr))(*ivr)
+    c_ovr = (ctypes.c_uint * len(ovr))(*ovr)
+    c_in = (ctypes.c_double * len(ivr))()
+    c_out = (ctypes.c_double * len(ovr))()
+    comp = fmu.component
+    t = 0.0
+    samples: list[int] = []
+    for k in range(warmup + steps):
+        u = inputs(k)
+        if variant == "api":
+            t0 = time.perf_counter_ns()
+            fmu.setReal(ivr, u)
+            fmu.doStep(t, T)
+            fmu.getReal(ovr)
+            dt = time.perf_counter_ns() - t0
+        elif variant == "raw":
+            t0 = time.perf_counter_ns()
+            c_in[:] = u
+            fmu.fmi2SetReal(comp, c_ivr, len(ivr), c_in)
+            fmu.fmi2DoStep(comp, t, T, 1)
+            fmu.fmi2GetReal(comp, c_ovr, len(ovr), c_out)
+            dt = time.perf_counter_ns() - t0
+        else:
+            c_in[:] = u
+            fmu.fmi2SetReal(comp, c_ivr, len(ivr), c_in)
+            t0 = time.perf_counter_ns()
+            fmu.fmi2DoStep(comp, t, T, 1)
+            dt = time.perf_counter_ns() - t0
+            fmu.fmi2GetReal(comp, c_ovr, len(ovr), c_out)
+        t += T
+        if k >= warmup:
+            samples.append(dt)
+    return samples
+
+
+def run(steps: int, warmup: int) -> dict[tuple[str, str, str], tuple[float, float]]:
+    """Time every (motion, setting, variant); returns {key: (median_us, p95_us)}."""
     path = build_fmu()
     md = read_model_description(str(path))
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    results: dict[str, tuple[float, float]] = {}
+    results: dict[tuple[str, str, str], tuple[float, float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         unzip = extract(str(path), tmp)
-        for variant in ("api", "raw", "doStep"):
-            fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="MWMR",
-                            instanceName=f"bench-{variant}")
-            fmu.instantiate()
-            fmu.setupExperiment(startTime=0.0)
-            fmu.enterInitializationMode()
-            fmu.setReal([vr["h_max"], vr["vx0"]], [h_max, 0.2])
-            fmu.exitInitializationMode()
-            ivr, ovr = [vr[n] for n in INPUTS], [vr[n] for n in OUTPUTS]
-            c_ivr = (ctypes.c_uint * len(ivr))(*ivr)
-            c_ovr = (ctypes.c_uint * len(ovr))(*ovr)
-            c_in = (ctypes.c_double * len(ivr))()
-            c_out = (ctypes.c_double * len(ovr))()
-            comp = fmu.component
-            t = 0.0
-            samples: list[int] = []
-            for k in range(warmup + steps):
-                u = _inputs(k)
-                if variant == "api":
-                    t0 = time.perf_counter_ns()
-                    fmu.setReal(ivr, u)
-                    fmu.doStep(t, T)
-                    fmu.getReal(ovr)
-                    dt = time.perf_counter_ns() - t0
-                elif variant == "raw":
-                    t0 = time.perf_counter_ns()
-                    c_in[:] = u
-                    fmu.fmi2SetReal(comp, c_ivr, len(ivr), c_in)
-                    fmu.fmi2DoStep(comp, t, T, 1)
-                    fmu.fmi2GetReal(comp, c_ovr, len(ovr), c_out)
-                    dt = time.perf_counter_ns() - t0
-                else:
-                    c_in[:] = u
-                    fmu.fmi2SetReal(comp, c_ivr, len(ivr), c_in)
-                    t0 = time.perf_counter_ns()
-                    fmu.fmi2DoStep(comp, t, T, 1)
-                    dt = time.perf_counter_ns() - t0
-                    fmu.fmi2GetReal(comp, c_ovr, len(ovr), c_out)
-                t += T
-                if k >= warmup:
-                    samples.append(dt)
-            fmu.terminate()
-            fmu.freeInstance()
-            results[variant] = _stats(samples)
+        for motion, inputs in MOTIONS.items():
+            for variant in ("api", "raw", "doStep"):
+                for setting, params in SETTINGS.items():
+                    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="MWMR",
+                                    instanceName=f"bench-{variant}")
+                    fmu.instantiate()
+                    fmu.setupExperiment(startTime=0.0)
+                    fmu.enterInitializationMode()
+                    start = {"vx0": 0.2 if motion == "moving" else 0.0, **params}
+                    fmu.setReal([vr[n] for n in start], list(start.values()))
+                    fmu.exitInitializationMode()
+                    samples = _time(fmu, vr, variant, inputs, steps, warmup)
+                    fmu.terminate()
+                    fmu.freeInstance()
+                    results[motion, setting, variant] = _stats(samples)
     return results
 
 
@@ -100,18 +131,24 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--warmup", type=int, default=200)
-    ap.add_argument("--h-max", type=float, default=1e-3)
     args = ap.parse_args()
-    res = run(args.steps, args.warmup, args.h_max)
-    substeps = math.ceil(T / args.h_max * (1 - 1e-12))
-    print(f"plant FMU step: T = {T} s, h_max = {args.h_max} s ({substeps} RK4 sub-steps), "
-          f"{args.steps} iterations after {args.warmup} warm-up")
+    res = run(args.steps, args.warmup)
+    print(f"plant FMU step: T = {T} s, {args.steps} iterations after {args.warmup} warm-up; "
+          f"default: Dormand-Prince 5(4), rel_tol = {PARAMETER['rel_tol'].default:g}, "
+          f"h_max = {PARAMETER['h_max'].default:g} s; anchor: RK4 1 ms (rel_tol = 0)")
     labels = {"api": "setReal+doStep+getReal (FMU2Slave API)",
               "raw": "setReal+doStep+getReal (preallocated ctypes)",
               "doStep": "doStep alone"}
-    for key, (med, p95) in res.items():
-        print(f"  {labels[key]:<46} median {med:7.1f} us   p95 {p95:7.1f} us")
-    print("  target: median <= 50 us (FMU2Slave API)")
+    for motion in MOTIONS:
+        print(f"  {motion}:")
+        for key, label in labels.items():
+            cells = "   ".join(
+                f"{setting} median {res[motion, setting, key][0]:6.1f} us "
+                f"p95 {res[motion, setting, key][1]:6.1f} us" for setting in SETTINGS)
+            print(f"    {label:<46} {cells}")
+        ratio = res[motion, "RK4 1 ms", "api"][0] / res[motion, "default", "api"][0]
+        print(f"    anchor / default (API median): {ratio:.2f}x")
+    print(f"  target: median <= {TARGET_US:g} us (FMU2Slave API, default settings)")
 
 
 if __name__ == "__main__":

@@ -25,7 +25,10 @@ from scipy.integrate import solve_ivp
 
 N_STATES = 10
 
-Bound = Literal["positive", "nonnegative", "finite", "choice"]
+Bound = Literal["positive", "nonnegative", "finite", "choice", "tolerance"]
+
+#: Values a "tolerance" parameter may take besides 0 (``model.c``'s REL_TOL_MIN, REL_TOL_MAX).
+TOLERANCE_RANGE = (1e-13, 1e-2)
 
 
 @dataclass(frozen=True)
@@ -45,9 +48,9 @@ class Parameter:
         Start value.
     description : str
         The FMU's description text.
-    bound : {"positive", "nonnegative", "finite", "choice"}
+    bound : {"positive", "nonnegative", "finite", "choice", "tolerance"}
         What values are valid: "positive" > 0, "nonnegative" >= 0, "finite", "choice": one
-        of ``choices``.
+        of ``choices``, "tolerance": 0 or within :data:`TOLERANCE_RANGE`.
     identified : bool
         Whether identification fits it.
     choices : tuple of int
@@ -82,7 +85,10 @@ PARAMETERS: tuple[Parameter, ...] = (
               "positive"),
     Parameter("w_eps", "rad/s", 0.01, "wheel speed scale of the smooth sign tanh(w/w_eps) in "
               "the Coulomb friction", "positive"),
-    Parameter("h_max", "s", 0.001, "maximum RK4 sub-step inside doStep", "positive"),
+    Parameter("h_max", "s", 0.01, "upper bound on the integration step inside doStep",
+              "positive"),
+    Parameter("rel_tol", "1", 1e-11, "relative tolerance of the step-size control inside doStep "
+              "(0: fixed-step RK4 with sub-steps of h_max)", "tolerance"),
     Parameter("x0", "m", 0.0, "initial x position"),
     Parameter("y0", "m", 0.0, "initial y position"),
     Parameter("phi0", "rad", 0.0, "initial heading"),

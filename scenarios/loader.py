@@ -24,6 +24,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
+    AfterValidator,
     BeforeValidator,
     Field,
     PlainSerializer,
@@ -43,7 +44,14 @@ from controller.settings import (
     Vector,
 )
 from controller.triggers import TriggerSettings
-from plant_fmu.reference import IDENTIFIED, PARAMETER, PARAMETERS, Parameter, RobotParams
+from plant_fmu.reference import (
+    IDENTIFIED,
+    PARAMETER,
+    PARAMETERS,
+    TOLERANCE_RANGE,
+    Parameter,
+    RobotParams,
+)
 
 from .expressions import Expression, ExpressionError, parse_expression
 
@@ -113,7 +121,17 @@ class _PlantBase(Settings):
         return RobotParams.from_fmu_names(self.fmu_start_values())
 
 
-_BOUND_TYPES = {"positive": Positive, "nonnegative": NonNegative, "finite": Finite}
+def _tolerance(value: float) -> float:
+    low, high = TOLERANCE_RANGE
+    if value != 0.0 and not low <= value <= high:
+        raise ValueError(f"expected 0 (fixed step) or a tolerance in [{low:g}, {high:g}]")
+    return value
+
+
+Tolerance = Annotated[NonNegative, AfterValidator(_tolerance)]
+
+_BOUND_TYPES = {"positive": Positive, "nonnegative": NonNegative, "finite": Finite,
+                "tolerance": Tolerance}
 
 
 def _plant_field(p: Parameter) -> tuple[Any, Any]:

@@ -115,11 +115,13 @@ def test_qp_failure_continues_with_stored_sequence():
 
 
 def test_fmu_error_flushes_log_and_exits_1(tmp_path, capsys):
-    # A viscous coefficient of 1000 N m s/rad with 0.1 s RK4 sub-steps is a real numerical
-    # blow-up inside the FMU: it reports a non-finite state and doStep returns fmi2Error.
+    # A viscous coefficient of 1000 N m s/rad with 0.1 s fixed RK4 sub-steps (rel_tol = 0) is a
+    # real numerical blow-up inside the FMU: it reports a non-finite state and doStep returns
+    # fmi2Error.
     out = tmp_path / "run"
     rc = main(["run", "lemniscate", "--controller", "mpc", "--out", str(out), "--quiet",
-               "--set", "plant.D_theta=1000", "--set", "plant.h_max=0.1"])
+               "--set", "plant.D_theta=1000", "--set", "plant.h_max=0.1",
+               "--set", "plant.rel_tol=0"])
     assert rc == 1
     err = capsys.readouterr().err
     assert "FMU error at t =" in err and "non-finite" in err
@@ -133,7 +135,7 @@ def test_fmu_error_flushes_log_and_exits_1(tmp_path, capsys):
 
 def test_run_error_from_api():
     scenario = load_scenario(scenario_path("lemniscate"),
-                             ["plant.D_theta=1000", "plant.h_max=0.1"])
+                             ["plant.D_theta=1000", "plant.h_max=0.1", "plant.rel_tol=0"])
     with pytest.raises(RunError, match="non-finite"):
         run_scenario(scenario, "mpc", progress=False)
 

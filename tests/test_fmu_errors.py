@@ -8,6 +8,8 @@ import pytest
 from fmpy.fmi1 import FMICallException  # fmpy.fmi2 raises the class defined in fmi1
 from fmpy.fmi2 import FMU2Slave
 
+from plant_fmu.reference import TOLERANCE_RANGE
+
 FMI2_ERROR = 3
 T = 0.1
 
@@ -49,6 +51,9 @@ def test_non_finite_input(make_plant, name: str, value: float) -> None:
     ("Jz", 0.0, "yaw inertia Jz = 0"),
     ("Jw", -1e-3, "wheel inertia Jw = -0.001"),
     ("h_max", 0.0, "h_max = 0 s must be positive"),
+    ("rel_tol", -1e-6, "rel_tol = -1e-06 must be 0 (fixed-step RK4) or in [1e-13, 0.01]"),
+    ("rel_tol", 1e-14, "rel_tol = 1e-14 must be 0 (fixed-step RK4) or in [1e-13, 0.01]"),
+    ("rel_tol", 0.5, "rel_tol = 0.5 must be 0 (fixed-step RK4) or in [1e-13, 0.01]"),
 ])
 def test_invalid_parameter_at_initialization(make_plant, name, value, match) -> None:
     plant = make_plant()
@@ -58,9 +63,28 @@ def test_invalid_parameter_at_initialization(make_plant, name, value, match) -> 
     _rejected(plant, plant.fmu.exitInitializationMode, match=match)
     assert "fmi2ExitInitializationMode: invalid parameter" in plant.errors()[-1]
     # still in initialization mode: fix the value and carry on
-    plant.fmu.setReal(plant.vrs([name]), [0.01 if name == "h_max" else 2.0])
+    plant.fmu.setReal(plant.vrs([name]), [{"h_max": 0.01, "rel_tol": 1e-8}.get(name, 2.0)])
     plant.fmu.exitInitializationMode()
     _still_steps(plant)
+
+
+@pytest.mark.parametrize("rel_tol", TOLERANCE_RANGE)
+def test_rel_tol_range_ends_are_accepted(make_plant, rel_tol: float) -> None:
+    """model.c's REL_TOL_MIN and REL_TOL_MAX are the parameter table's TOLERANCE_RANGE."""
+    plant = make_plant()
+    plant.initialize({"rel_tol": rel_tol})
+    _still_steps(plant)
+
+
+def test_adaptive_step_count_is_capped(make_plant) -> None:
+    """A plant too stiff for an explicit integrator (D_theta = 1e9 N m s/rad: |lambda| ~ 6e10
+    1/s) needs ~1e9 steps for 0.1 s; doStep gives up after 1e6 with a message, unchanged."""
+    plant = make_plant()
+    plant.initialize({"D_theta": 1e9, "vx0": 0.1})
+    before = plant.get()
+    _rejected(plant, plant.fmu.doStep, 0.0, T, match="needs more than 1e+06 sub-steps at "
+              "rel_tol = 1e-11")
+    assert np.array_equal(plant.get(), before)
 
 
 def test_invalid_model_variant(make_plant) -> None:

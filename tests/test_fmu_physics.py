@@ -69,14 +69,23 @@ def test_massless_wheels_keep_or_turn_the_world_velocity(make_plant, variant: in
     np.testing.assert_allclose(states[:, 2], vphi * t, rtol=1e-12)
 
 
-def test_friction_brings_a_free_robot_to_rest(make_plant) -> None:
+@pytest.mark.parametrize("rel_tol", [None, 0.0])
+def test_friction_brings_a_free_robot_to_rest(make_plant, rel_tol) -> None:
+    """Energy decreases at every step until the robot is at rest (1e-12 of the start energy)
+    and stays at rest. Fixed-step RK4 (rel_tol = 0) decays to exact zero; the error-controlled
+    default leaves velocities at its absolute tolerance, rel_tol x 1 m/s (docs/design.md §3.3),
+    which jitter at ~1e-21 J once the robot stands still."""
     p = RobotParams()
     plant = make_plant()
-    plant.initialize({**p.values(), "vx0": 0.5, "vy0": 0.1, "vphi0": 0.8})
+    tolerance = {} if rel_tol is None else {"rel_tol": rel_tol, "h_max": 1e-3}
+    plant.initialize({**p.values(), "vx0": 0.5, "vy0": 0.1, "vphi0": 0.8, **tolerance})
     states = plant.run(np.tile(ZERO_INPUT, (50, 1)), T)
     energy = np.array([kinetic_energy(s, p) for s in states])
-    assert np.all(np.diff(energy) <= 0.0)
-    assert energy[-1] <= 1e-12 * energy[0]
+    stop = int(np.argmax(energy <= 1e-12 * energy[0]))  # first sample at rest
+    assert stop >= 10 and np.all(np.diff(energy[:stop + 1]) <= 0.0)
+    assert np.all(energy[stop:] <= 1e-12 * energy[0])
+    if rel_tol == 0.0:
+        assert np.all(np.diff(energy) <= 0.0)
 
 
 def test_disturbance_enters_the_pose_in_the_body_frame(make_plant) -> None:

@@ -1,12 +1,12 @@
 """The compiled FMU against the numpy reference (plant_fmu/reference.py, docs/design.md §2).
 
-Co-Simulation: RK4 with sub-steps of h_max inside doStep. The default h_max = 1 ms is not
-accurate to 1e-6 m when wheels reverse: the smooth Coulomb friction tanh(w / w_eps) with
-w_eps = 0.01 rad/s has a slope fc / w_eps that puts the fast friction modes at about
--600 and -1350 1/s, i.e. h*lambda ~ -1.35 (stable for RK4, but ~10 % wrong per step while a
-wheel is near zero speed). Measured pose error after 20 s against the reference: h_max =
-1 ms: 4e-5 to 5e-4 m depending on the excitation; 0.25 ms: ~4e-6 m; 0.1 ms: ~4e-8 m. The
-equality tests therefore use h_max = 0.1 ms; the default is checked against a looser bound.
+Co-Simulation: by default the Dormand-Prince 5(4) pair with step-size control inside doStep
+(rel_tol = 1e-11, steps up to h_max = 0.01 s, docs/design.md §3.3). The smooth Coulomb
+friction tanh(w / w_eps) with w_eps = 0.01 rad/s has a slope fc / w_eps that puts the fast
+friction modes at about -600 and -1350 1/s while a wheel is near zero speed: the fixed-step
+RK4 of rel_tol = 0 with h_max = 1 ms (the FMU's former default) is 4e-5 to 1e-3 m off after
+20 s of reversing torques, at 0.1 ms ~4e-8 m. The error-controlled default is within 1e-6 m
+(measured 8e-11 to 9e-10 m on four excitations, bench/bench_fmu_accuracy.py).
 """
 
 from __future__ import annotations
@@ -32,15 +32,12 @@ def _params(variant: int) -> RobotParams:
 
 def _reference(p: RobotParams, u: np.ndarray) -> np.ndarray:
     times = np.arange(len(u) + 1) * T
-    return simulate(p, times, u[:, :4], u[:, 4:], STATE0)
+    return simulate(p, times, u[:, :4], u[:, 4:], STATE0, rtol=1e-12, atol=1e-13)
 
 
-def _cs(make_plant, p: RobotParams, u: np.ndarray, h_max: float | None) -> np.ndarray:
+def _cs(make_plant, p: RobotParams, u: np.ndarray, integrator: dict[str, float]) -> np.ndarray:
     plant = make_plant()
-    params = {**p.values(), **START}
-    if h_max is not None:
-        params["h_max"] = h_max
-    plant.initialize(params)
+    plant.initialize({**p.values(), **START, **integrator})
     return plant.run(u, T)
 
 
@@ -54,15 +51,8 @@ def references(inputs: np.ndarray) -> dict[int, np.ndarray]:
     return {variant: _reference(_params(variant), inputs) for variant in (0, 1)}
 
 
-@pytest.mark.parametrize("variant", [0, 1])
-def test_cs_matches_reference(make_plant, inputs, references, variant: int) -> None:
-    """20 s of time-varying torques and disturbances: pose within 1e-6 m / 1e-6 rad."""
-    states = _cs(make_plant, _params(variant), inputs, h_max=1e-4)
-    ref = references[variant]
-    assert np.ptp(ref[:, 0]) > 0.5 and np.ptp(ref[:, 2]) > 0.5  # it really moves and turns
-    # the wheels reverse several times: the friction nonlinearity is exercised
-    w = np.diff(ref[:, 6:], axis=0)
-    assert (np.diff(np.sign(w), axis=0) != 0).sum() >= 8
+def _check_close(states: np.ndarray, ref: np.ndarray) -> None:
+    """Pose and velocity within 1e-6 (m, rad, m/s, rad/s), wheel angles within 1e-5 rad."""
     err = np.abs(states - ref).max(axis=0)
     assert err[:3].max() <= 1e-6, err
     assert err[3:6].max() <= 1e-6, err
@@ -70,11 +60,29 @@ def test_cs_matches_reference(make_plant, inputs, references, variant: int) -> N
 
 
 @pytest.mark.parametrize("variant", [0, 1])
-def test_cs_default_h_max_error_is_bounded(make_plant, inputs, references, variant: int) -> None:
-    """Default h_max = 1 ms: 4e-5 m (this excitation) after 20 s of reversing torques."""
-    states = _cs(make_plant, _params(variant), inputs, h_max=None)
-    err = np.abs(states - references[variant]).max(axis=0)
-    assert err[:2].max() <= 2e-3 and err[2] <= 5e-4, err
+def test_cs_default_settings_match_reference(make_plant, inputs, references,
+                                             variant: int) -> None:
+    """20 s of time-varying torques and disturbances at the default rel_tol and h_max."""
+    ref = references[variant]
+    assert np.ptp(ref[:, 0]) > 0.5 and np.ptp(ref[:, 2]) > 0.5  # it really moves and turns
+    # the wheels reverse several times: the friction nonlinearity is exercised
+    w = np.diff(ref[:, 6:], axis=0)
+    assert (np.diff(np.sign(w), axis=0) != 0).sum() >= 8
+    _check_close(_cs(make_plant, _params(variant), inputs, {}), ref)
+
+
+def test_error_follows_rel_tol(make_plant, inputs, references) -> None:
+    """The step-size control honours rel_tol: 1e-6 is far less accurate than the default."""
+    ref = references[0]
+    loose = np.abs(_cs(make_plant, _params(0), inputs, {"rel_tol": 1e-6}) - ref)[:, :2].max()
+    tight = np.abs(_cs(make_plant, _params(0), inputs, {}) - ref)[:, :2].max()
+    assert loose > 1e-5 and loose > 100 * tight, (loose, tight)
+
+
+def test_cs_fixed_step_rk4_matches_reference(make_plant, inputs, references) -> None:
+    """rel_tol = 0: classic RK4 in sub-steps of h_max, here 0.1 ms."""
+    _check_close(_cs(make_plant, _params(0), inputs, {"rel_tol": 0.0, "h_max": 1e-4}),
+                 references[0])
 
 
 def test_me_matches_cs_and_reference(fmu_path, make_plant, inputs, references) -> None:
@@ -101,7 +109,7 @@ def test_me_matches_cs_and_reference(fmu_path, make_plant, inputs, references) -
     t, first = np.unique(np.round(result["time"], 9), return_index=True)
     assert np.allclose(t, times)
     me = np.column_stack([result[n][first] for n in result.dtype.names[1:]])
-    cs = _cs(make_plant, p, inputs, h_max=1e-4)
+    cs = _cs(make_plant, p, inputs, {})
     for other in (cs, references[0]):
         err = np.abs(me - other).max(axis=0)
         assert err[:3].max() <= 1e-6, err

@@ -69,6 +69,25 @@ def test_serialized_state_restores_bit_identically(make_plant, u) -> None:
     other.fmu.freeFMUstate(moved)
 
 
+def test_restored_integrator_step_is_checked(make_plant) -> None:
+    """The adaptive integrator's next step size travels with the state (the last 8 bytes);
+    one outside [0, h_max] is refused."""
+    import struct
+
+    plant = make_plant()
+    plant.initialize({"vx0": 0.3})
+    plant.run(np.zeros((3, 7)), T)
+    state = plant.fmu.getFMUstate()
+    blob = bytearray(plant.fmu.serializeFMUstate(state))
+    plant.fmu.freeFMUstate(state)
+    assert 0.0 < struct.unpack_from("d", blob, len(blob) - 8)[0] <= 0.1  # h_max
+    for bad in (-1e-3, 0.2, float("nan")):
+        struct.pack_into("d", blob, len(blob) - 8, bad)
+        with pytest.raises(Exception, match="fmi2DeSerializeFMUstate"):
+            plant.fmu.deSerializeFMUstate(bytes(blob))
+        assert "the state's integrator step" in plant.errors()[-1]
+
+
 def test_two_instances_do_not_affect_each_other(make_plant, u) -> None:
     cfg_a = {"vx0": 0.1}
     cfg_b = {"m": 35.0, "model_variant": 1, "vphi0": 0.7, "h_max": 5e-4}

@@ -54,7 +54,8 @@ def test_earlier_results_never_stand_beside_new_ones(tmp_path, capsys):
     assert json.loads((out / "metrics.json").read_text())["controller"] == "mpc"
     # a run that fails part-way: its own metrics say so, nothing of the earlier run remains
     assert main(["run", "lemniscate", "--controller", "etmpc", "--out", str(out), *SHORT,
-                 "--set", "plant.D_theta=1000", "--set", "plant.h_max=0.1"]) == 1
+                 "--set", "plant.D_theta=1000", "--set", "plant.h_max=0.1",
+                 "--set", "plant.rel_tol=0"]) == 1
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["controller"] == "etmpc" and metrics["complete"] is False
     assert not list(out.glob("fig*.png"))

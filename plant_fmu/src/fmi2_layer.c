@@ -3,8 +3,9 @@
  * of the Modelica Reference-FMUs: everything model specific is behind model.h.
  *
  * docs/design.md §3 fixes the contract:
- *  - Co-Simulation doStep integrates with classic RK4 using n = ceil(H / h_max) equal
- *    sub-steps, inputs held constant over the communication step;
+ *  - Co-Simulation doStep integrates with the Dormand-Prince 5(4) pair under step-size
+ *    control (rel_tol > 0, steps <= h_max), or with classic RK4 in n = ceil(H / h_max)
+ *    equal sub-steps (rel_tol = 0); inputs held constant over the communication step;
  *  - Model Exchange exposes the N_STATES continuous states and their derivatives;
  *  - get/set/serialize FMU state (exact round trip);
  *  - bad calls return fmi2Error and log a message naming the problem through the
@@ -75,12 +76,13 @@ typedef struct {
     Mode mode;
     double time;
     int dirty;            /* calculated variables are out of date */
+    double h_next;        /* CS: the step the adaptive integrator tries first (0: none yet) */
     ModelData data;
 } Instance;
 
 /* The FMU state a master may save and restore (fmi2GetFMUstate & co.). */
 #define SNAPSHOT_MAGIC 0x4d574d52u   /* "MWMR" */
-#define SNAPSHOT_VERSION 1u
+#define SNAPSHOT_VERSION 2u
 
 typedef struct {
     uint32_t magic;
@@ -89,6 +91,7 @@ typedef struct {
     int32_t mode;
     double time;
     ModelData data;
+    double h_next;        /* the integrator's step size is part of the state */
 } Snapshot;
 
 /* ------------------------------------------------------------------ logging */
@@ -325,6 +328,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
         return fmi2Error;
     }
     model_initial_states(&inst->data);
+    inst->h_next = 0.0;
     inst->mode = inst->type == fmi2CoSimulation ? MODE_STEP_COMPLETE : MODE_EVENT;
     inst->dirty = 1;
     update(inst);
@@ -341,6 +345,7 @@ fmi2Status fmi2Reset(fmi2Component c) {
     CHECK("fmi2Reset", MODE_ANY);
     inst->mode = MODE_INSTANTIATED;
     inst->time = 0.0;
+    inst->h_next = 0.0;
     model_set_start_values(&inst->data);
     inst->dirty = 1;
     return fmi2OK;
@@ -496,6 +501,7 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     s->mode = (int32_t)inst->mode;
     s->time = inst->time;
     memcpy(&s->data, &inst->data, sizeof(ModelData));
+    s->h_next = inst->h_next;
     *FMUstate = s;
     return fmi2OK;
 }
@@ -531,6 +537,11 @@ static int check_snapshot(const Instance *inst, const Snapshot *s, const char *f
             return 0;
         }
     }
+    if (!(s->h_next >= 0.0 && s->h_next <= MODEL_MAX_STEP(&s->data))) {
+        log_error(inst, "%s: the state's integrator step %g s is not in [0, h_max = %g s]",
+                  fname, s->h_next, MODEL_MAX_STEP(&s->data));
+        return 0;
+    }
     return 1;
 }
 
@@ -541,6 +552,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     inst->mode = (Mode)s->mode;
     inst->time = s->time;
     memcpy(&inst->data, &s->data, sizeof(ModelData));
+    inst->h_next = s->h_next;
     inst->dirty = 1;
     return fmi2OK;
 }
@@ -643,7 +655,8 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
     return fmi2Error;
 }
 
-/* One classic Runge-Kutta step of length h on x (inputs held constant). */
+/* One classic Runge-Kutta step of length h on x (inputs held constant): the fixed-step
+   integrator of rel_tol = 0 (docs/design.md §3.3). */
 static void rk4_step(const ModelData *d, double *x, double h) {
     double k1[N_STATES], k2[N_STATES], k3[N_STATES], k4[N_STATES], xt[N_STATES];
     int i;
@@ -660,6 +673,102 @@ static void rk4_step(const ModelData *d, double *x, double h) {
 }
 
 #define MAX_SUBSTEPS 1.0e6 /* a doStep returns within a fraction of a second */
+
+/* Fixed-step RK4 in n = ceil(H / h_max) equal sub-steps. */
+static void integrate_fixed(const ModelData *d, double *x, double H, double h_max) {
+    /* the factor absorbs rounding (0.1 / 0.001 = 100.00000000000001) */
+    long n = (long)ceil(H / h_max * (1.0 - 1e-12));
+    if (n < 1) n = 1;
+    const double h = H / (double)n;
+    for (long k = 0; k < n; k++) rk4_step(d, x, h);
+}
+
+/* Embedded explicit Runge-Kutta pair, first same as last (docs/design.md §3.3). */
+#define ERK_STAGES 7
+typedef struct {
+    double a[ERK_STAGES][ERK_STAGES];  /* a[i][j], j < i; the last row is b (FSAL) */
+    double c[ERK_STAGES];
+    double e[ERK_STAGES];              /* b - b_hat: the local error estimate */
+    double order;                      /* of the error estimate (the lower order) */
+} Tableau;
+
+/* Dormand & Prince (1980), RK5(4)7FM: the 5th-order solution is propagated. */
+static const Tableau DOPRI5 = {
+    .a = {{0},
+          {1.0 / 5},
+          {3.0 / 40, 9.0 / 40},
+          {44.0 / 45, -56.0 / 15, 32.0 / 9},
+          {19372.0 / 6561, -25360.0 / 2187, 64448.0 / 6561, -212.0 / 729},
+          {9017.0 / 3168, -355.0 / 33, 46732.0 / 5247, 49.0 / 176, -5103.0 / 18656},
+          {35.0 / 384, 0.0, 500.0 / 1113, 125.0 / 192, -2187.0 / 6784, 11.0 / 84}},
+    .c = {0.0, 1.0 / 5, 3.0 / 10, 4.0 / 5, 8.0 / 9, 1.0, 1.0},
+    .e = {71.0 / 57600, 0.0, -71.0 / 16695, 71.0 / 1920, -17253.0 / 339200, 22.0 / 525,
+          -1.0 / 40},
+    .order = 4.0,
+};
+
+/* Step-size controller (Hairer, Norsett & Wanner, Solving ODE I, II.4): h grows by at most
+   FAC_MAX and shrinks by at least FAC_MIN per step, with safety factor SAFETY. */
+#define SAFETY 0.9
+#define FAC_MIN 0.2
+#define FAC_MAX 5.0
+
+typedef enum { INTEGRATE_OK, INTEGRATE_TOO_MANY_STEPS, INTEGRATE_STEP_UNDERFLOW } IntegrateStatus;
+
+/* Integrate x over H with error control: each accepted step has
+   sqrt(mean_i (err_i / (rel_tol (1 + max(|x_i|, |x_i_new|))))^2) <= 1, the absolute
+   tolerance being rel_tol times the states' nominal value 1.  *h is the step to try first
+   and, on return, the one to try next (the controller's state, carried between doSteps). */
+static IntegrateStatus integrate_adaptive(const ModelData *d, double *x, double H,
+                                          double h_max, double rel_tol, double *h) {
+    const Tableau *tb = &DOPRI5;
+    double k[ERK_STAGES][N_STATES], xt[N_STATES], xn[N_STATES];
+    const double expo = -1.0 / (tb->order + 1.0);
+    double t = 0.0;
+    long steps = 0;   /* accepted and rejected */
+    double hh = *h > 0.0 ? fmin(*h, h_max) : fmin(h_max, 0.01 * H);
+    model_derivatives(d, x, k[0]);
+    for (;;) {
+        const double rest = H - t;
+        const int last = hh >= rest * (1.0 - 1e-12);
+        const double hs = last ? rest : hh;
+        if (++steps > (long)MAX_SUBSTEPS) return INTEGRATE_TOO_MANY_STEPS;
+        for (int s = 1; s < ERK_STAGES; s++) {
+            for (int i = 0; i < N_STATES; i++) {
+                double acc = 0.0;
+                for (int j = 0; j < s; j++) acc += tb->a[s][j] * k[j][i];
+                xt[i] = x[i] + hs * acc;
+            }
+            model_derivatives(d, xt, k[s]);
+        }
+        memcpy(xn, xt, sizeof(xn));    /* FSAL: the last stage point is the new state */
+        double sum = 0.0;
+        for (int i = 0; i < N_STATES; i++) {
+            double e = 0.0;
+            for (int s = 0; s < ERK_STAGES; s++) e += tb->e[s] * k[s][i];
+            const double sc = rel_tol * (1.0 + fmax(fabs(x[i]), fabs(xn[i])));
+            const double q = hs * e / sc;
+            sum += q * q;
+        }
+        const double err = sqrt(sum / N_STATES);
+        double fac = err > 0.0 ? SAFETY * pow(err, expo) : FAC_MAX;
+        if (!(fac >= FAC_MIN)) fac = FAC_MIN;   /* also catches a NaN error */
+        if (err <= 1.0) {
+            memcpy(x, xn, sizeof(xn));
+            memcpy(k[0], k[ERK_STAGES - 1], sizeof(k[0]));
+            t = last ? H : t + hs;
+            /* a truncated last step says little about the step to come */
+            const double proposed = fmin(fac, FAC_MAX) * hs;
+            hh = fmin(h_max, last ? fmax(proposed, hh) : proposed);
+            if (last) break;
+        } else {
+            hh = fac * hs;
+            if (hh <= 1e-14 * H) return INTEGRATE_STEP_UNDERFLOW;
+        }
+    }
+    *h = hh;
+    return INTEGRATE_OK;
+}
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize,
@@ -682,22 +791,33 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
         return fmi2Error;
     }
     const double h_max = MODEL_MAX_STEP(&inst->data);
-    const double ratio = H / h_max;
-    if (ratio > MAX_SUBSTEPS) {
+    const double rel_tol = MODEL_REL_TOL(&inst->data);
+    if (H / h_max > MAX_SUBSTEPS) {
         log_error(inst, "fmi2DoStep: step %g s needs more than %g sub-steps of h_max = %g s", H,
                   MAX_SUBSTEPS, h_max);
         return fmi2Error;
     }
-    /* n = ceil(H / h_max); the factor absorbs rounding (0.1 / 0.001 = 100.00000000000001) */
-    long n = (long)ceil(ratio * (1.0 - 1e-12));
-    if (n < 1) n = 1;
-    const double h = H / (double)n;
-    double x[N_STATES];
+    double x[N_STATES], h = inst->h_next;
+    IntegrateStatus status = INTEGRATE_OK;
     memcpy(x, &inst->data.real[VR_STATE0], sizeof(x));
     {
         FLUSH_DENORMALS_BEGIN;
-        for (long k = 0; k < n; k++) rk4_step(&inst->data, x, h);
+        if (rel_tol > 0.0) {
+            status = integrate_adaptive(&inst->data, x, H, h_max, rel_tol, &h);
+        } else {
+            integrate_fixed(&inst->data, x, H, h_max);
+        }
         FLUSH_DENORMALS_END;
+    }
+    if (status == INTEGRATE_TOO_MANY_STEPS) {
+        log_error(inst, "fmi2DoStep: step %g s needs more than %g sub-steps at rel_tol = %g "
+                        "(the model is too stiff for the tolerance)", H, MAX_SUBSTEPS, rel_tol);
+        return fmi2Error;
+    }
+    if (status == INTEGRATE_STEP_UNDERFLOW) {
+        log_error(inst, "fmi2DoStep: the step size fell below %g s at t = %g s, rel_tol = %g "
+                        "cannot be met", 1e-14 * H, tc, rel_tol);
+        return fmi2Error;
     }
     for (int i = 0; i < N_STATES; i++) {
         if (!isfinite(x[i])) {
@@ -707,6 +827,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
         }
     }
     memcpy(&inst->data.real[VR_STATE0], x, sizeof(x));
+    inst->h_next = h;
     inst->time = tc + H;
     inst->dirty = 1;
     update(inst);

@@ -21,6 +21,11 @@
 
 #include "model.h"
 
+/* rel_tol below ~100 machine epsilons cannot be met; above 1e-2 the error control means
+   nothing (docs/design.md §3.3) */
+#define REL_TOL_MIN 1e-13
+#define REL_TOL_MAX 1e-2
+
 const VarInfo model_real_vars[N_REAL] = {
     [VR_x] = {"x", KIND_STATE_CALC, 0.0},
     [VR_y] = {"y", KIND_STATE_CALC, 0.0},
@@ -65,7 +70,8 @@ const VarInfo model_real_vars[N_REAL] = {
     [VR_L] = {"L", KIND_PARAMETER, 0.35},
     [VR_l] = {"l", KIND_PARAMETER, 0.25},
     [VR_w_eps] = {"w_eps", KIND_PARAMETER, 0.01},
-    [VR_h_max] = {"h_max", KIND_PARAMETER, 0.001},
+    [VR_h_max] = {"h_max", KIND_PARAMETER, 0.01},
+    [VR_rel_tol] = {"rel_tol", KIND_PARAMETER, 1e-11},
     [VR_x0] = {"x0", KIND_PARAMETER, 0.0},
     [VR_y0] = {"y0", KIND_PARAMETER, 0.0},
     [VR_phi0] = {"phi0", KIND_PARAMETER, 0.0},
@@ -116,6 +122,10 @@ int model_check_parameters(const ModelData *d, char *msg, size_t len) {
         snprintf(msg, len, "w_eps = %g rad/s must be positive", v[VR_w_eps]);
     } else if (!(v[VR_h_max] > 0.0)) {
         snprintf(msg, len, "h_max = %g s must be positive", v[VR_h_max]);
+    } else if (!(v[VR_rel_tol] == 0.0 ||
+                 (v[VR_rel_tol] >= REL_TOL_MIN && v[VR_rel_tol] <= REL_TOL_MAX))) {
+        snprintf(msg, len, "rel_tol = %g must be 0 (fixed-step RK4) or in [%g, %g]",
+                 v[VR_rel_tol], REL_TOL_MIN, REL_TOL_MAX);
     } else if (variant != 0 && variant != 1) {
         snprintf(msg, len, "model_variant = %d must be 0 (Newton-Euler) or 1 (eq. 10)", variant);
     } else {

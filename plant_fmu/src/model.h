@@ -33,6 +33,7 @@ enum {
     VR_m, VR_Jz, VR_Jw, VR_D_theta, VR_fc1, VR_fc2, VR_fc3, VR_fc4,
     VR_r, VR_L, VR_l, VR_w_eps, VR_h_max,
     VR_x0, VR_y0, VR_phi0, VR_vx0, VR_vy0, VR_vphi0,
+    VR_rel_tol,   /* appended, so the value references above stay those of earlier FMUs */
     N_REAL
 };
 
@@ -45,6 +46,8 @@ enum { VR_model_variant, N_INTEGER };
 
 /* Longest integration sub-step the Co-Simulation doStep may take (parameter h_max). */
 #define MODEL_MAX_STEP(d) ((d)->real[VR_h_max])
+/* Relative tolerance of the Co-Simulation step-size control; 0: fixed-step RK4 (rel_tol). */
+#define MODEL_REL_TOL(d) ((d)->real[VR_rel_tol])
 
 /* How a variable may be set (FMI 2.0 spec, section 2.2.7 / table of fmi2SetXXX). */
 typedef enum {
