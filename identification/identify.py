@@ -44,6 +44,7 @@ import numpy as np
 
 from identification.data import MIN_SAMPLES, IdentData, IdentificationError, load_log
 from identification.derivatives import sg_window, yaw_drift
+from identification.friction_models import select_friction
 from identification.output_error import SIGMA_FLOOR, OEResult, fit_output_error
 from identification.regression import (
     PARAM_NAMES,
@@ -129,6 +130,8 @@ class IdentResult:
         Wall-clock time per stage [s].
     notes : list of str
         Warnings for the report (module docstring).
+    model_selection : dict
+        The friction model ladder (:func:`identification.friction_models.select_friction`).
     """
 
     source: str
@@ -141,6 +144,7 @@ class IdentResult:
     fit_samples: int
     timings: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    model_selection: dict = field(default_factory=dict)
 
     def params(self) -> RobotParams:
         """The identified robot (non-identifiable parameters at their held value).
@@ -157,7 +161,8 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
              fix: Mapping[str, float] | None = None,
              validation_log: str | Path | None = None, holdout: float = 0.25,
              geometry: RobotParams | None = None, refine: bool = True,
-             time_unit: str = "s", angle_unit: str = "rad") -> IdentResult:
+             time_unit: str = "s", angle_unit: str = "rad",
+             friction: str | None = None) -> IdentResult:
     """Identify ``m, Jz, Jw, D_theta, fc1..fc4`` from the CSV log at ``log_path``.
 
     Parameters
@@ -181,6 +186,8 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
         Run the output-error stage (else report the linear estimate).
     time_unit, angle_unit : str
         Units of the logs' time and angle columns (``s``/``ms``/``us``, ``rad``/``deg``).
+    friction : {"viscous", "coulomb", "stribeck"}, optional
+        Force this friction model (default: chosen by the ladder).
 
     Returns
     -------
@@ -196,7 +203,7 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
     data = load_log(log_path, columns, **units)
     val = load_log(validation_log, columns, **units) if validation_log is not None else None
     return identify_data(data, fix=fix, validation=val, holdout=holdout, geometry=geometry,
-                         refine=refine)
+                         refine=refine, friction=friction)
 
 
 def _check_fix(fix: Mapping[str, float] | None, source: str) -> dict[str, float]:
@@ -222,7 +229,8 @@ def _check_fix(fix: Mapping[str, float] | None, source: str) -> dict[str, float]
 
 def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
                   validation: IdentData | None = None, holdout: float = 0.25,
-                  geometry: RobotParams | None = None, refine: bool = True) -> IdentResult:
+                  geometry: RobotParams | None = None, refine: bool = True,
+                  friction: str | None = None) -> IdentResult:
     """:func:`identify` on an already loaded log (and optional validation log).
 
     Parameters
@@ -239,6 +247,8 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
         As for :func:`identify`.
     refine : bool
         Run the output-error stage.
+    friction : {"viscous", "coulomb", "stribeck"}, optional
+        As for :func:`identify`.
 
     Returns
     -------
@@ -290,6 +300,8 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
             f"{np.sqrt(np.mean(fw**2)):.3g} rad/s, noise {drift.noise:.2g}); estimated as "
             "phidot - vphi and included in the model (it turns the body under the "
             "wheel-driven velocity)")
+    model = select_friction(fit, geometry, fixed, window, fw, forced=friction)
+    fixed, geometry = {**fixed, **model.fix}, model.geometry
     reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry, window, fw=fw)
     lin = fit_linear(reg, fixed=fixed, base=geometry, source=data.source, lag=window)
     timings["linear_s"] = time.perf_counter() - t0
@@ -322,8 +334,10 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
         value = float(final_values[j])
         lin_ci = (max(float(lin.ci95[j, 0]), 0.0), float(lin.ci95[j, 1]))
         if name in fixed:
-            parameters[name] = ParameterEstimate(name, value, (value, value), True,
-                                                 "fixed at a known value", fixed=True)
+            why = (f"not in the friction model {model.name!r} (model_selection)"
+                   if name in model.fix else "fixed at a known value")
+            parameters[name] = ParameterEstimate(name, value, (value, value), True, why,
+                                                 fixed=True)
         elif not lin.estimated[j]:
             parameters[name] = ParameterEstimate(name, value, (None, None), False,
                                                  lin.reasons.get(name))
@@ -353,7 +367,8 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
                 "fit")
     result = IdentResult(source=data.source, parameters=parameters, linear=lin,
                          output_error=oe, validation=None, validation_note=note,
-                         geometry=geometry, fit_samples=fit.n, timings=timings, notes=notes)
+                         geometry=geometry, fit_samples=fit.n, timings=timings, notes=notes,
+                         model_selection=model.selection)
     if val is not None:
         t0 = time.perf_counter()
         vdrift = yaw_drift(val.theta, val.pose[:, 2], val.dt, geometry)
@@ -420,7 +435,8 @@ def result_json(result: IdentResult, plot_name: str | None = None) -> dict:
         validation.update(samples=val.samples,
                           nrmse_percent={k: _num(v) for k, v in val.nrmse.items()},
                           plot=plot_name)
-    return {"parameters": params, "validation": validation}
+    return {"parameters": params, "model_selection": result.model_selection,
+            "validation": validation}
 
 
 def parameter_toml(result: IdentResult) -> str:
@@ -448,6 +464,8 @@ def parameter_toml(result: IdentResult) -> str:
             lines.append(f"{name} = {float(p.value)!r}  # {p.unit}, {note}")
         else:
             lines.append(f"# {name} omitted: not identifiable: {p.reason}")
+    if result.model_selection.get("chosen") == "stribeck":
+        lines.append(f"w_s = {result.geometry.w_s!r}  # rad/s, Stribeck speed (profiled)")
     return "\n".join(lines) + "\n"
 
 
@@ -474,6 +492,11 @@ def format_table(result: IdentResult) -> str:
         elif p.reason:
             verdict += f" ({p.reason})"
         rows.append(f"{name:<9} {p.value:>12.6g} {ci:>27}  {p.unit:<10} {verdict}")
+    sel = result.model_selection
+    if sel:
+        bics = ", ".join(f"{n} {m['bic']:.1f}" for n, m in sel["models"].items())
+        how = "forced" if sel["forced"] else "least BIC"
+        rows.append(f"friction model: {sel['chosen']} ({how}; BIC {bics})")
     if result.validation is not None:
         fits = ", ".join(f"{k} {v:.1f}" for k, v in result.validation.nrmse.items())
         rows.append(f"validation ({result.validation_note}), NRMSE fit %: {fits}")

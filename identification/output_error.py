@@ -100,9 +100,9 @@ def substeps(dt: float, values: Mapping[str, float], geometry: RobotParams,
     dt : float
         Log step [s].
     values : mapping of str to float
-        ``m, Jz, Jw, D_theta, fc1..fc4`` by name.
+        ``m, Jz, Jw, D_theta, fc1..fc4, fs`` by name.
     geometry : RobotParams
-        Supplies ``r``, ``a`` and ``w_eps``.
+        Supplies ``r``, ``a``, ``w_eps`` and ``w_s``.
     h_max : float
         Largest substep [s].
     margin : float
@@ -115,7 +115,7 @@ def substeps(dt: float, values: Mapping[str, float], geometry: RobotParams,
     """
     r, a = geometry.r, geometry.a
     k = 4.0 * values["Jw"] / r**2
-    slope = margin * Friction.from_values(values, geometry.w_eps).slope_bound()
+    slope = margin * Friction.from_values(values, geometry.w_eps, geometry.w_s).slope_bound()
     mt = max(values["m"] + k, 1e-9)
     jt = max(values["Jz"] + k * a**2, 1e-12)
     lam = slope / r**2 * max(4.0 / mt, 4.0 * a**2 / jt)
@@ -135,21 +135,22 @@ class BodySimulator:
     Parameters
     ----------
     geometry : RobotParams
-        Supplies ``r``, ``a`` and ``w_eps`` (the fitted parameters come with each call).
+        Supplies ``r``, ``a``, ``w_eps`` and ``w_s`` (the fitted parameters come with each
+        call).
 
     Attributes
     ----------
     dynamics : BodyDynamics
         The body-frame equations for this geometry.
-    a, r, w_eps : float
-        Lever arm [m], wheel radius [m] and smooth-sign speed scale [rad/s].
+    a, r, w_eps, w_s : float
+        Lever arm [m], wheel radius [m], smooth-sign and Stribeck speed scales [rad/s].
     """
 
     def __init__(self, geometry: RobotParams) -> None:
         self.dynamics = BodyDynamics(geometry.r, geometry.a)
         self.a = geometry.a
         self.r = geometry.r
-        self.w_eps = geometry.w_eps
+        self.w_eps, self.w_s = geometry.w_eps, geometry.w_s
         self.paper_model = geometry.model_variant == 1
 
     def _rates(self, y: np.ndarray, tau: np.ndarray, prm: dict,
@@ -190,7 +191,7 @@ class BodySimulator:
         by_name = {n: np.repeat(values[:, i], segments) for i, n in enumerate(PARAM_NAMES)}
         m_c, imt, ijt = self.dynamics.inertia(by_name["m"], by_name["Jz"], by_name["Jw"],
                                               self.paper_model)
-        return {"m": m_c, "friction": Friction.from_values(by_name, self.w_eps),
+        return {"m": m_c, "friction": Friction.from_values(by_name, self.w_eps, self.w_s),
                 "imt": imt, "ijt": ijt}
 
     def simulate(self, values: np.ndarray, u0: np.ndarray, tau: np.ndarray, dt: float,

@@ -184,7 +184,7 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     frac = np.arange(fine) / fine
     wf = (kin.w[:-1, None, :] + (kin.w[1:] - kin.w[:-1])[:, None, :] * frac[None, :, None])
     wf = np.concatenate([wf.reshape(-1, 4), kin.w[-1:]])
-    reg_f = Friction.feedforward_regressors(wf, geometry.w_eps)    # (fine grid, 4, K)
+    reg_f = Friction.feedforward_regressors(wf, geometry.w_eps, geometry.w_s)  # (fine, 4, K)
     offsets = np.arange(-half * fine, half * fine + 1) / fine
     g_f = np.interp(offsets, np.arange(-half, half + 1), g) * (dt / fine)
     coul = _windows(reg_f, 2 * half * fine + 1, count, fine) @ g_f  # (count, 4, K)

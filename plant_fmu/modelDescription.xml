@@ -2,7 +2,7 @@
 <!-- The MWMR plant FMU (docs/design.md §2 and §3). Value references must match src/model.h. -->
 <fmiModelDescription fmiVersion="2.0" modelName="MWMR"
   guid="{6d9157db-4380-4ed7-9d56-179535b5b70a}"
-  description="Mecanum-wheeled mobile robot plant: Newton-Euler dynamics with viscous and Coulomb wheel friction and a body-frame velocity disturbance (paper eq. 10, 11, 23-24)"
+  description="Mecanum-wheeled mobile robot plant: Newton-Euler dynamics with viscous, Coulomb and Stribeck wheel friction and a body-frame velocity disturbance (paper eq. 10, 11, 23-24)"
   author="mwmr contributors" version="0.1.0" license="BSD-3-Clause"
   generationTool="mwmr plant_fmu" variableNamingConvention="structured" numberOfEventIndicators="0">
 
@@ -75,144 +75,148 @@
     <!-- 8 --> <ScalarVariable name="fc4" valueReference="38" causality="parameter" variability="fixed" initial="exact" description="Coulomb friction torque of wheel 4 (eq. 7, smoothed with tanh)">
       <Real unit="N.m" start="0.11"/>
     </ScalarVariable>
-    <!-- 9 --> <ScalarVariable name="r" valueReference="39" causality="parameter" variability="fixed" initial="exact" description="wheel radius">
+    <!-- 9 --> <ScalarVariable name="fs" valueReference="51" causality="parameter" variability="fixed" initial="exact" description="Stribeck friction: static torque above the Coulomb torque at rest, each wheel (0: no Stribeck effect)">
+      <Real unit="N.m" start="0.0"/>
+    </ScalarVariable>
+    <!-- 10 --> <ScalarVariable name="w_s" valueReference="52" causality="parameter" variability="fixed" initial="exact" description="Stribeck wheel speed: the static excess decays as exp(-(w/w_s)^2)">
+      <Real unit="rad/s" start="0.5"/>
+    </ScalarVariable>
+    <!-- 11 --> <ScalarVariable name="r" valueReference="39" causality="parameter" variability="fixed" initial="exact" description="wheel radius">
       <Real unit="m" start="0.05"/>
     </ScalarVariable>
-    <!-- 10 --> <ScalarVariable name="L" valueReference="40" causality="parameter" variability="fixed" initial="exact" description="longitudinal distance from the centre to the wheel axles (eq. 11)">
+    <!-- 12 --> <ScalarVariable name="L" valueReference="40" causality="parameter" variability="fixed" initial="exact" description="longitudinal distance from the centre to the wheel axles (eq. 11)">
       <Real unit="m" start="0.35"/>
     </ScalarVariable>
-    <!-- 11 --> <ScalarVariable name="l" valueReference="41" causality="parameter" variability="fixed" initial="exact" description="lateral distance from the centre to the wheels (eq. 11)">
+    <!-- 13 --> <ScalarVariable name="l" valueReference="41" causality="parameter" variability="fixed" initial="exact" description="lateral distance from the centre to the wheels (eq. 11)">
       <Real unit="m" start="0.25"/>
     </ScalarVariable>
-    <!-- 12 --> <ScalarVariable name="w_eps" valueReference="42" causality="parameter" variability="fixed" initial="exact" description="wheel speed scale of the smooth sign tanh(w/w_eps) in the Coulomb friction">
+    <!-- 14 --> <ScalarVariable name="w_eps" valueReference="42" causality="parameter" variability="fixed" initial="exact" description="wheel speed scale of the smooth sign tanh(w/w_eps) in the Coulomb friction">
       <Real unit="rad/s" start="0.01"/>
     </ScalarVariable>
-    <!-- 13 --> <ScalarVariable name="h_max" valueReference="43" causality="parameter" variability="fixed" initial="exact" description="upper bound on the integration step inside doStep">
+    <!-- 15 --> <ScalarVariable name="h_max" valueReference="43" causality="parameter" variability="fixed" initial="exact" description="upper bound on the integration step inside doStep">
       <Real unit="s" start="0.01"/>
     </ScalarVariable>
-    <!-- 14 --> <ScalarVariable name="rel_tol" valueReference="50" causality="parameter" variability="fixed" initial="exact" description="relative tolerance of the step-size control inside doStep (0: fixed-step RK4 with sub-steps of h_max)">
+    <!-- 16 --> <ScalarVariable name="rel_tol" valueReference="50" causality="parameter" variability="fixed" initial="exact" description="relative tolerance of the step-size control inside doStep (0: fixed-step RK4 with sub-steps of h_max)">
       <Real unit="1" start="1e-11"/>
     </ScalarVariable>
-    <!-- 15 --> <ScalarVariable name="x0" valueReference="44" causality="parameter" variability="fixed" initial="exact" description="initial x position">
+    <!-- 17 --> <ScalarVariable name="x0" valueReference="44" causality="parameter" variability="fixed" initial="exact" description="initial x position">
       <Real unit="m" start="0.0"/>
     </ScalarVariable>
-    <!-- 16 --> <ScalarVariable name="y0" valueReference="45" causality="parameter" variability="fixed" initial="exact" description="initial y position">
+    <!-- 18 --> <ScalarVariable name="y0" valueReference="45" causality="parameter" variability="fixed" initial="exact" description="initial y position">
       <Real unit="m" start="0.0"/>
     </ScalarVariable>
-    <!-- 17 --> <ScalarVariable name="phi0" valueReference="46" causality="parameter" variability="fixed" initial="exact" description="initial heading">
+    <!-- 19 --> <ScalarVariable name="phi0" valueReference="46" causality="parameter" variability="fixed" initial="exact" description="initial heading">
       <Real unit="rad" start="0.0"/>
     </ScalarVariable>
-    <!-- 18 --> <ScalarVariable name="vx0" valueReference="47" causality="parameter" variability="fixed" initial="exact" description="initial wheel-driven world velocity along x">
+    <!-- 20 --> <ScalarVariable name="vx0" valueReference="47" causality="parameter" variability="fixed" initial="exact" description="initial wheel-driven world velocity along x">
       <Real unit="m/s" start="0.0"/>
     </ScalarVariable>
-    <!-- 19 --> <ScalarVariable name="vy0" valueReference="48" causality="parameter" variability="fixed" initial="exact" description="initial wheel-driven world velocity along y">
+    <!-- 21 --> <ScalarVariable name="vy0" valueReference="48" causality="parameter" variability="fixed" initial="exact" description="initial wheel-driven world velocity along y">
       <Real unit="m/s" start="0.0"/>
     </ScalarVariable>
-    <!-- 20 --> <ScalarVariable name="vphi0" valueReference="49" causality="parameter" variability="fixed" initial="exact" description="initial yaw rate">
+    <!-- 22 --> <ScalarVariable name="vphi0" valueReference="49" causality="parameter" variability="fixed" initial="exact" description="initial yaw rate">
       <Real unit="rad/s" start="0.0"/>
     </ScalarVariable>
-    <!-- 21 --> <ScalarVariable name="model_variant" valueReference="0" causality="parameter" variability="fixed" initial="exact" description="0: Newton-Euler dynamics (docs/design.md §2); 1: the paper's eq. (10)">
+    <!-- 23 --> <ScalarVariable name="model_variant" valueReference="0" causality="parameter" variability="fixed" initial="exact" description="0: Newton-Euler dynamics (docs/design.md §2); 1: the paper's eq. (10)">
       <Integer start="0"/>
     </ScalarVariable>
-    <!-- 22 --> <ScalarVariable name="tau1" valueReference="24" causality="input" variability="continuous" description="motor torque on wheel 1">
+    <!-- 24 --> <ScalarVariable name="tau1" valueReference="24" causality="input" variability="continuous" description="motor torque on wheel 1">
       <Real unit="N.m" start="0.0"/>
     </ScalarVariable>
-    <!-- 23 --> <ScalarVariable name="tau2" valueReference="25" causality="input" variability="continuous" description="motor torque on wheel 2">
+    <!-- 25 --> <ScalarVariable name="tau2" valueReference="25" causality="input" variability="continuous" description="motor torque on wheel 2">
       <Real unit="N.m" start="0.0"/>
     </ScalarVariable>
-    <!-- 24 --> <ScalarVariable name="tau3" valueReference="26" causality="input" variability="continuous" description="motor torque on wheel 3">
+    <!-- 26 --> <ScalarVariable name="tau3" valueReference="26" causality="input" variability="continuous" description="motor torque on wheel 3">
       <Real unit="N.m" start="0.0"/>
     </ScalarVariable>
-    <!-- 25 --> <ScalarVariable name="tau4" valueReference="27" causality="input" variability="continuous" description="motor torque on wheel 4">
+    <!-- 27 --> <ScalarVariable name="tau4" valueReference="27" causality="input" variability="continuous" description="motor torque on wheel 4">
       <Real unit="N.m" start="0.0"/>
     </ScalarVariable>
-    <!-- 26 --> <ScalarVariable name="fx" valueReference="28" causality="input" variability="continuous" description="body-frame velocity disturbance along the robot's x axis (eq. 23-24)">
+    <!-- 28 --> <ScalarVariable name="fx" valueReference="28" causality="input" variability="continuous" description="body-frame velocity disturbance along the robot's x axis (eq. 23-24)">
       <Real unit="m/s" start="0.0"/>
     </ScalarVariable>
-    <!-- 27 --> <ScalarVariable name="fy" valueReference="29" causality="input" variability="continuous" description="body-frame velocity disturbance along the robot's y axis (eq. 23-24)">
+    <!-- 29 --> <ScalarVariable name="fy" valueReference="29" causality="input" variability="continuous" description="body-frame velocity disturbance along the robot's y axis (eq. 23-24)">
       <Real unit="m/s" start="0.0"/>
     </ScalarVariable>
-    <!-- 28 --> <ScalarVariable name="fw" valueReference="30" causality="input" variability="continuous" description="yaw rate disturbance (eq. 23-24)">
+    <!-- 30 --> <ScalarVariable name="fw" valueReference="30" causality="input" variability="continuous" description="yaw rate disturbance (eq. 23-24)">
       <Real unit="rad/s" start="0.0"/>
     </ScalarVariable>
-    <!-- 29 --> <ScalarVariable name="x" valueReference="0" causality="output" variability="continuous" initial="calculated" description="x position in the world frame, including disturbance drift (initial value x0)">
+    <!-- 31 --> <ScalarVariable name="x" valueReference="0" causality="output" variability="continuous" initial="calculated" description="x position in the world frame, including disturbance drift (initial value x0)">
       <Real unit="m"/>
     </ScalarVariable>
-    <!-- 30 --> <ScalarVariable name="y" valueReference="1" causality="output" variability="continuous" initial="calculated" description="y position in the world frame, including disturbance drift (initial value y0)">
+    <!-- 32 --> <ScalarVariable name="y" valueReference="1" causality="output" variability="continuous" initial="calculated" description="y position in the world frame, including disturbance drift (initial value y0)">
       <Real unit="m"/>
     </ScalarVariable>
-    <!-- 31 --> <ScalarVariable name="phi" valueReference="2" causality="output" variability="continuous" initial="calculated" description="heading angle, including disturbance drift (initial value phi0)">
+    <!-- 33 --> <ScalarVariable name="phi" valueReference="2" causality="output" variability="continuous" initial="calculated" description="heading angle, including disturbance drift (initial value phi0)">
       <Real unit="rad"/>
     </ScalarVariable>
-    <!-- 32 --> <ScalarVariable name="vx" valueReference="3" causality="output" variability="continuous" initial="calculated" description="wheel-driven world velocity along x (initial value vx0)">
+    <!-- 34 --> <ScalarVariable name="vx" valueReference="3" causality="output" variability="continuous" initial="calculated" description="wheel-driven world velocity along x (initial value vx0)">
       <Real unit="m/s"/>
     </ScalarVariable>
-    <!-- 33 --> <ScalarVariable name="vy" valueReference="4" causality="output" variability="continuous" initial="calculated" description="wheel-driven world velocity along y (initial value vy0)">
+    <!-- 35 --> <ScalarVariable name="vy" valueReference="4" causality="output" variability="continuous" initial="calculated" description="wheel-driven world velocity along y (initial value vy0)">
       <Real unit="m/s"/>
     </ScalarVariable>
-    <!-- 34 --> <ScalarVariable name="vphi" valueReference="5" causality="output" variability="continuous" initial="calculated" description="wheel-driven yaw rate (initial value vphi0)">
+    <!-- 36 --> <ScalarVariable name="vphi" valueReference="5" causality="output" variability="continuous" initial="calculated" description="wheel-driven yaw rate (initial value vphi0)">
       <Real unit="rad/s"/>
     </ScalarVariable>
-    <!-- 35 --> <ScalarVariable name="theta1" valueReference="6" causality="output" variability="continuous" initial="exact" description="angle of wheel 1 (encoder)">
+    <!-- 37 --> <ScalarVariable name="theta1" valueReference="6" causality="output" variability="continuous" initial="exact" description="angle of wheel 1 (encoder)">
       <Real unit="rad" start="0.0"/>
     </ScalarVariable>
-    <!-- 36 --> <ScalarVariable name="theta2" valueReference="7" causality="output" variability="continuous" initial="exact" description="angle of wheel 2 (encoder)">
+    <!-- 38 --> <ScalarVariable name="theta2" valueReference="7" causality="output" variability="continuous" initial="exact" description="angle of wheel 2 (encoder)">
       <Real unit="rad" start="0.0"/>
     </ScalarVariable>
-    <!-- 37 --> <ScalarVariable name="theta3" valueReference="8" causality="output" variability="continuous" initial="exact" description="angle of wheel 3 (encoder)">
+    <!-- 39 --> <ScalarVariable name="theta3" valueReference="8" causality="output" variability="continuous" initial="exact" description="angle of wheel 3 (encoder)">
       <Real unit="rad" start="0.0"/>
     </ScalarVariable>
-    <!-- 38 --> <ScalarVariable name="theta4" valueReference="9" causality="output" variability="continuous" initial="exact" description="angle of wheel 4 (encoder)">
+    <!-- 40 --> <ScalarVariable name="theta4" valueReference="9" causality="output" variability="continuous" initial="exact" description="angle of wheel 4 (encoder)">
       <Real unit="rad" start="0.0"/>
     </ScalarVariable>
-    <!-- 39 --> <ScalarVariable name="w1" valueReference="20" causality="output" variability="continuous" initial="calculated" description="speed of wheel 1, w = F(phi) v / r (eq. 11)">
+    <!-- 41 --> <ScalarVariable name="w1" valueReference="20" causality="output" variability="continuous" initial="calculated" description="speed of wheel 1, w = F(phi) v / r (eq. 11)">
       <Real unit="rad/s"/>
     </ScalarVariable>
-    <!-- 40 --> <ScalarVariable name="w2" valueReference="21" causality="output" variability="continuous" initial="calculated" description="speed of wheel 2, w = F(phi) v / r (eq. 11)">
+    <!-- 42 --> <ScalarVariable name="w2" valueReference="21" causality="output" variability="continuous" initial="calculated" description="speed of wheel 2, w = F(phi) v / r (eq. 11)">
       <Real unit="rad/s"/>
     </ScalarVariable>
-    <!-- 41 --> <ScalarVariable name="w3" valueReference="22" causality="output" variability="continuous" initial="calculated" description="speed of wheel 3, w = F(phi) v / r (eq. 11)">
+    <!-- 43 --> <ScalarVariable name="w3" valueReference="22" causality="output" variability="continuous" initial="calculated" description="speed of wheel 3, w = F(phi) v / r (eq. 11)">
       <Real unit="rad/s"/>
     </ScalarVariable>
-    <!-- 42 --> <ScalarVariable name="w4" valueReference="23" causality="output" variability="continuous" initial="calculated" description="speed of wheel 4, w = F(phi) v / r (eq. 11)">
+    <!-- 44 --> <ScalarVariable name="w4" valueReference="23" causality="output" variability="continuous" initial="calculated" description="speed of wheel 4, w = F(phi) v / r (eq. 11)">
       <Real unit="rad/s"/>
     </ScalarVariable>
-    <!-- 43 --> <ScalarVariable name="der(x)" valueReference="10" causality="local" variability="continuous" initial="calculated" description="time derivative of x">
-      <Real unit="m/s" derivative="29"/>
+    <!-- 45 --> <ScalarVariable name="der(x)" valueReference="10" causality="local" variability="continuous" initial="calculated" description="time derivative of x">
+      <Real unit="m/s" derivative="31"/>
     </ScalarVariable>
-    <!-- 44 --> <ScalarVariable name="der(y)" valueReference="11" causality="local" variability="continuous" initial="calculated" description="time derivative of y">
-      <Real unit="m/s" derivative="30"/>
+    <!-- 46 --> <ScalarVariable name="der(y)" valueReference="11" causality="local" variability="continuous" initial="calculated" description="time derivative of y">
+      <Real unit="m/s" derivative="32"/>
     </ScalarVariable>
-    <!-- 45 --> <ScalarVariable name="der(phi)" valueReference="12" causality="local" variability="continuous" initial="calculated" description="time derivative of phi">
-      <Real unit="rad/s" derivative="31"/>
+    <!-- 47 --> <ScalarVariable name="der(phi)" valueReference="12" causality="local" variability="continuous" initial="calculated" description="time derivative of phi">
+      <Real unit="rad/s" derivative="33"/>
     </ScalarVariable>
-    <!-- 46 --> <ScalarVariable name="der(vx)" valueReference="13" causality="local" variability="continuous" initial="calculated" description="time derivative of vx">
-      <Real unit="m/s2" derivative="32"/>
+    <!-- 48 --> <ScalarVariable name="der(vx)" valueReference="13" causality="local" variability="continuous" initial="calculated" description="time derivative of vx">
+      <Real unit="m/s2" derivative="34"/>
     </ScalarVariable>
-    <!-- 47 --> <ScalarVariable name="der(vy)" valueReference="14" causality="local" variability="continuous" initial="calculated" description="time derivative of vy">
-      <Real unit="m/s2" derivative="33"/>
+    <!-- 49 --> <ScalarVariable name="der(vy)" valueReference="14" causality="local" variability="continuous" initial="calculated" description="time derivative of vy">
+      <Real unit="m/s2" derivative="35"/>
     </ScalarVariable>
-    <!-- 48 --> <ScalarVariable name="der(vphi)" valueReference="15" causality="local" variability="continuous" initial="calculated" description="time derivative of vphi">
-      <Real unit="rad/s2" derivative="34"/>
+    <!-- 50 --> <ScalarVariable name="der(vphi)" valueReference="15" causality="local" variability="continuous" initial="calculated" description="time derivative of vphi">
+      <Real unit="rad/s2" derivative="36"/>
     </ScalarVariable>
-    <!-- 49 --> <ScalarVariable name="der(theta1)" valueReference="16" causality="local" variability="continuous" initial="calculated" description="time derivative of theta1">
-      <Real unit="rad/s" derivative="35"/>
-    </ScalarVariable>
-    <!-- 50 --> <ScalarVariable name="der(theta2)" valueReference="17" causality="local" variability="continuous" initial="calculated" description="time derivative of theta2">
-      <Real unit="rad/s" derivative="36"/>
-    </ScalarVariable>
-    <!-- 51 --> <ScalarVariable name="der(theta3)" valueReference="18" causality="local" variability="continuous" initial="calculated" description="time derivative of theta3">
+    <!-- 51 --> <ScalarVariable name="der(theta1)" valueReference="16" causality="local" variability="continuous" initial="calculated" description="time derivative of theta1">
       <Real unit="rad/s" derivative="37"/>
     </ScalarVariable>
-    <!-- 52 --> <ScalarVariable name="der(theta4)" valueReference="19" causality="local" variability="continuous" initial="calculated" description="time derivative of theta4">
+    <!-- 52 --> <ScalarVariable name="der(theta2)" valueReference="17" causality="local" variability="continuous" initial="calculated" description="time derivative of theta2">
       <Real unit="rad/s" derivative="38"/>
+    </ScalarVariable>
+    <!-- 53 --> <ScalarVariable name="der(theta3)" valueReference="18" causality="local" variability="continuous" initial="calculated" description="time derivative of theta3">
+      <Real unit="rad/s" derivative="39"/>
+    </ScalarVariable>
+    <!-- 54 --> <ScalarVariable name="der(theta4)" valueReference="19" causality="local" variability="continuous" initial="calculated" description="time derivative of theta4">
+      <Real unit="rad/s" derivative="40"/>
     </ScalarVariable>
   </ModelVariables>
 
   <ModelStructure>
     <Outputs>
-      <Unknown index="29" dependencies="29"/>
-      <Unknown index="30" dependencies="30"/>
       <Unknown index="31" dependencies="31"/>
       <Unknown index="32" dependencies="32"/>
       <Unknown index="33" dependencies="33"/>
@@ -221,44 +225,46 @@
       <Unknown index="36" dependencies="36"/>
       <Unknown index="37" dependencies="37"/>
       <Unknown index="38" dependencies="38"/>
-      <Unknown index="39" dependencies="31 32 33 34"/>
-      <Unknown index="40" dependencies="31 32 33 34"/>
-      <Unknown index="41" dependencies="31 32 33 34"/>
-      <Unknown index="42" dependencies="31 32 33 34"/>
+      <Unknown index="39" dependencies="39"/>
+      <Unknown index="40" dependencies="40"/>
+      <Unknown index="41" dependencies="33 34 35 36"/>
+      <Unknown index="42" dependencies="33 34 35 36"/>
+      <Unknown index="43" dependencies="33 34 35 36"/>
+      <Unknown index="44" dependencies="33 34 35 36"/>
     </Outputs>
     <Derivatives>
-      <Unknown index="43" dependencies="26 27 31 32"/>
-      <Unknown index="44" dependencies="26 27 31 33"/>
-      <Unknown index="45" dependencies="28 34"/>
-      <Unknown index="46" dependencies="22 23 24 25 31 32 33 34"/>
-      <Unknown index="47" dependencies="22 23 24 25 31 32 33 34"/>
-      <Unknown index="48" dependencies="22 23 24 25 31 32 33 34"/>
-      <Unknown index="49" dependencies="31 32 33 34"/>
-      <Unknown index="50" dependencies="31 32 33 34"/>
-      <Unknown index="51" dependencies="31 32 33 34"/>
-      <Unknown index="52" dependencies="31 32 33 34"/>
+      <Unknown index="45" dependencies="28 29 33 34"/>
+      <Unknown index="46" dependencies="28 29 33 35"/>
+      <Unknown index="47" dependencies="30 36"/>
+      <Unknown index="48" dependencies="24 25 26 27 33 34 35 36"/>
+      <Unknown index="49" dependencies="24 25 26 27 33 34 35 36"/>
+      <Unknown index="50" dependencies="24 25 26 27 33 34 35 36"/>
+      <Unknown index="51" dependencies="33 34 35 36"/>
+      <Unknown index="52" dependencies="33 34 35 36"/>
+      <Unknown index="53" dependencies="33 34 35 36"/>
+      <Unknown index="54" dependencies="33 34 35 36"/>
     </Derivatives>
     <InitialUnknowns>
-      <Unknown index="29" dependencies="15"/>
-      <Unknown index="30" dependencies="16"/>
       <Unknown index="31" dependencies="17"/>
       <Unknown index="32" dependencies="18"/>
       <Unknown index="33" dependencies="19"/>
       <Unknown index="34" dependencies="20"/>
-      <Unknown index="39" dependencies="9 10 11 17 18 19 20"/>
-      <Unknown index="40" dependencies="9 10 11 17 18 19 20"/>
-      <Unknown index="41" dependencies="9 10 11 17 18 19 20"/>
-      <Unknown index="42" dependencies="9 10 11 17 18 19 20"/>
-      <Unknown index="43" dependencies="17 18 26 27"/>
-      <Unknown index="44" dependencies="17 19 26 27"/>
-      <Unknown index="45" dependencies="20 28"/>
-      <Unknown index="46" dependencies="1 3 4 5 6 7 8 9 10 11 12 17 18 19 20 21 22 23 24 25"/>
-      <Unknown index="47" dependencies="1 3 4 5 6 7 8 9 10 11 12 17 18 19 20 21 22 23 24 25"/>
-      <Unknown index="48" dependencies="2 3 4 5 6 7 8 9 10 11 12 17 18 19 20 22 23 24 25"/>
-      <Unknown index="49" dependencies="9 10 11 17 18 19 20"/>
-      <Unknown index="50" dependencies="9 10 11 17 18 19 20"/>
-      <Unknown index="51" dependencies="9 10 11 17 18 19 20"/>
-      <Unknown index="52" dependencies="9 10 11 17 18 19 20"/>
+      <Unknown index="35" dependencies="21"/>
+      <Unknown index="36" dependencies="22"/>
+      <Unknown index="41" dependencies="11 12 13 19 20 21 22"/>
+      <Unknown index="42" dependencies="11 12 13 19 20 21 22"/>
+      <Unknown index="43" dependencies="11 12 13 19 20 21 22"/>
+      <Unknown index="44" dependencies="11 12 13 19 20 21 22"/>
+      <Unknown index="45" dependencies="19 20 28 29"/>
+      <Unknown index="46" dependencies="19 21 28 29"/>
+      <Unknown index="47" dependencies="22 30"/>
+      <Unknown index="48" dependencies="1 3 4 5 6 7 8 9 10 11 12 13 14 19 20 21 22 23 24 25 26 27"/>
+      <Unknown index="49" dependencies="1 3 4 5 6 7 8 9 10 11 12 13 14 19 20 21 22 23 24 25 26 27"/>
+      <Unknown index="50" dependencies="2 3 4 5 6 7 8 9 10 11 12 13 14 19 20 21 22 24 25 26 27"/>
+      <Unknown index="51" dependencies="11 12 13 19 20 21 22"/>
+      <Unknown index="52" dependencies="11 12 13 19 20 21 22"/>
+      <Unknown index="53" dependencies="11 12 13 19 20 21 22"/>
+      <Unknown index="54" dependencies="11 12 13 19 20 21 22"/>
     </InitialUnknowns>
   </ModelStructure>
 

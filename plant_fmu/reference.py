@@ -78,6 +78,10 @@ PARAMETERS: tuple[Parameter, ...] = (
     *(Parameter(f"fc{i}", "N.m", fc, f"Coulomb friction torque of wheel {i} (eq. 7, smoothed "
                 "with tanh)", "nonnegative", True)
       for i, fc in ((1, 0.10), (2, 0.12), (3, 0.09), (4, 0.11))),
+    Parameter("fs", "N.m", 0.0, "Stribeck friction: static torque above the Coulomb torque at "
+              "rest, each wheel (0: no Stribeck effect)", "nonnegative", True),
+    Parameter("w_s", "rad/s", 0.5, "Stribeck wheel speed: the static excess decays as "
+              "exp(-(w/w_s)^2)", "positive"),
     Parameter("r", "m", 0.05, "wheel radius", "positive"),
     Parameter("L", "m", 0.35, "longitudinal distance from the centre to the wheel axles "
               "(eq. 11)", "positive"),
@@ -124,6 +128,10 @@ class RobotParams:
         Viscous wheel friction [N m s/rad].
     fc : tuple of 4 float
         Coulomb friction torque per wheel [N m].
+    fs : float
+        Stribeck excess torque at rest, each wheel [N m] (0: none).
+    w_s : float
+        Stribeck speed [rad/s].
     r : float
         Wheel radius [m].
     L, l : float
@@ -139,6 +147,8 @@ class RobotParams:
     Jw: float = _default("Jw")
     D_theta: float = _default("D_theta")
     fc: tuple[float, float, float, float] = tuple(_default(f"fc{i}") for i in range(1, 5))
+    fs: float = _default("fs")
+    w_s: float = _default("w_s")
     r: float = _default("r")
     L: float = _default("L")
     l: float = _default("l")  # noqa: E741 - the paper's name
@@ -153,7 +163,7 @@ class RobotParams:
     @property
     def friction(self) -> Friction:
         """The wheel friction law with these parameters."""
-        return Friction.from_values(self.values(), self.w_eps)
+        return Friction.from_values(self.values(), self.w_eps, self.w_s)
 
     def values(self) -> dict[str, float]:
         """The physical parameters by FMU variable name (``fc`` as ``fc1..fc4``).
@@ -213,13 +223,15 @@ class RobotParams:
 
 @dataclass(frozen=True)
 class Friction:
-    """Wheel friction torque ``D_theta w + fc tanh(w / w_eps)`` (eq. 5-8), per wheel.
+    """Wheel friction ``D_theta w + (fc + fs exp(-(w / w_s)^2)) tanh(w / w_eps)`` per wheel.
 
-    The law of ``model.c``: change both together (docs/design.md §2.3). The parameters may
-    be arrays that broadcast against ``w`` (identification simulates batches of parameter
-    sets). The viscous part is linear in ``w`` and carried by the controller's prediction
-    model; the rest (:meth:`feedforward`) is what the controller compensates,
-    ``tau = u + feedforward(w)`` (eq. 12).
+    Viscous plus Coulomb friction (eq. 5-8) with a smooth sign, and a Stribeck term: at rest
+    the friction torque is ``fc + fs``, falling to ``fc`` over wheel speeds of a few ``w_s``
+    (docs/design.md §2.3; ``fs = 0`` is the model of the paper). The law of ``model.c``:
+    change both together. The parameters may be arrays that broadcast against ``w``
+    (identification simulates batches of parameter sets). The viscous part is linear in
+    ``w`` and carried by the controller's prediction model; the rest (:meth:`feedforward`)
+    is what the controller compensates, ``tau = u + feedforward(w)`` (eq. 12).
 
     Attributes
     ----------
@@ -227,38 +239,47 @@ class Friction:
         Viscous coefficient [N m s/rad]; an array of shape (N,) for a batch.
     fc : ndarray, shape (4,) or (4, N)
         Coulomb torques [N m].
+    fs : float or ndarray
+        Stribeck excess torque at rest, each wheel [N m]; shape (N,) for a batch.
     w_eps : float
         Speed scale of the smooth sign [rad/s].
+    w_s : float
+        Stribeck speed [rad/s].
     """
 
     D_theta: float | np.ndarray
     fc: np.ndarray
+    fs: float | np.ndarray
     w_eps: float
+    w_s: float
 
     #: parameters of :meth:`feedforward`, in the order of :meth:`feedforward_regressors`.
-    FEEDFORWARD_PARAMETERS = ("fc1", "fc2", "fc3", "fc4")
+    FEEDFORWARD_PARAMETERS = ("fc1", "fc2", "fc3", "fc4", "fs")
 
     @classmethod
-    def from_values(cls, values: Mapping[str, float | np.ndarray], w_eps: float) -> Friction:
-        """The law from parameters by FMU name (``D_theta``, ``fc1..fc4``).
+    def from_values(cls, values: Mapping[str, float | np.ndarray], w_eps: float,
+                    w_s: float) -> Friction:
+        """The law from parameters by FMU name (``D_theta``, ``fc1..fc4``, ``fs``).
 
         Parameters
         ----------
         values : mapping of str to float or ndarray
-            ``D_theta`` and ``fc1..fc4`` (other keys are ignored); each a number or an array
-            over a batch, ``fc`` then stacked to (4, N).
+            ``D_theta``, ``fc1..fc4`` and ``fs`` (other keys are ignored); each a number or
+            an array over a batch, ``fc`` then stacked to (4, N).
         w_eps : float
             Speed scale of the smooth sign [rad/s].
+        w_s : float
+            Stribeck speed [rad/s].
 
         Returns
         -------
         Friction
         """
-        fc = np.array([values[name] for name in cls.FEEDFORWARD_PARAMETERS], dtype=float)
-        return cls(values["D_theta"], fc, w_eps)
+        fc = np.array([values[f"fc{i}"] for i in range(1, 5)], dtype=float)
+        return cls(values["D_theta"], fc, values["fs"], w_eps, w_s)
 
     def feedforward(self, w: np.ndarray) -> np.ndarray:
-        """The nonlinear (Coulomb) torque ``fc_i tanh(w_i / w_eps)`` [N m].
+        """The nonlinear torque ``(fc_i + fs exp(-(w_i/w_s)^2)) tanh(w_i / w_eps)`` [N m].
 
         Parameters
         ----------
@@ -270,7 +291,8 @@ class Friction:
         ndarray
             Torque per wheel [N m], the broadcast shape of ``fc`` and ``w``.
         """
-        return self.fc * np.tanh(np.asarray(w) / self.w_eps)
+        w = np.asarray(w)
+        return (self.fc + self.fs * np.exp(-(w / self.w_s) ** 2)) * np.tanh(w / self.w_eps)
 
     def net(self, tau: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Wheel torque left after friction, ``tau - D_theta w - feedforward(w)``.
@@ -295,13 +317,13 @@ class Friction:
         Returns
         -------
         float
-            ``max(D_theta) + max(fc) / w_eps`` [N m s/rad] (the maxima over wheels and
-            batch).
+            ``max(D_theta) + (max(fc) + max(fs)) / w_eps`` [N m s/rad] (the maxima over
+            wheels and batch).
         """
-        return float(np.max(self.D_theta) + np.max(self.fc) / self.w_eps)
+        return float(np.max(self.D_theta) + (np.max(self.fc) + np.max(self.fs)) / self.w_eps)
 
     @staticmethod
-    def feedforward_regressors(w: np.ndarray, w_eps: float) -> np.ndarray:
+    def feedforward_regressors(w: np.ndarray, w_eps: float, w_s: float) -> np.ndarray:
         """``d feedforward_i / d p_j`` for ``p`` in :attr:`FEEDFORWARD_PARAMETERS`.
 
         The torque is linear in these parameters, so the regression of identification uses
@@ -313,14 +335,19 @@ class Friction:
             Wheel speeds [rad/s].
         w_eps : float
             Speed scale of the smooth sign [rad/s].
+        w_s : float
+            Stribeck speed [rad/s].
 
         Returns
         -------
-        ndarray, shape (..., 4, 4)
-            Wheel i, parameter j: ``tanh(w_i / w_eps)`` where ``i == j``, zero elsewhere.
+        ndarray, shape (..., 4, 5)
+            Wheel i, parameter j < 4: ``tanh(w_i / w_eps)`` where ``i == j``, zero
+            elsewhere; parameter 4 (``fs``): ``exp(-(w_i / w_s)^2) tanh(w_i / w_eps)``.
         """
-        s = np.tanh(np.asarray(w) / w_eps)
-        return s[..., :, None] * np.eye(4)
+        w = np.asarray(w)
+        s = np.tanh(w / w_eps)
+        stribeck = np.exp(-(w / w_s) ** 2) * s
+        return np.concatenate([s[..., :, None] * np.eye(4), stribeck[..., :, None]], axis=-1)
 
 
 class BodyDynamics:

@@ -169,7 +169,7 @@ ModelSettings = create_model(
     "ModelSettings", __base__=_ModelBase,
     **{n: (_BOUND_TYPES[PARAMETER[n].bound] | None,
            Field(None, description=f"{PARAMETER[n].description} [{PARAMETER[n].unit}]"))
-       for n in IDENTIFIED},
+       for n in (*IDENTIFIED, "w_s")},   # w_s: the Stribeck speed that comes with fs
 )
 
 

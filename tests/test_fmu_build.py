@@ -21,8 +21,9 @@ import plant_fmu.build as build
 from plant_fmu.build import BuildError, build_fmu, fmi_platform
 from plant_fmu.info import format_table, variables_table
 
-PARAMETERS = ["m", "Jz", "Jw", "D_theta", "fc1", "fc2", "fc3", "fc4", "r", "L", "l", "w_eps",
-              "model_variant", "h_max", "rel_tol", "x0", "y0", "phi0", "vx0", "vy0", "vphi0"]
+PARAMETERS = ["m", "Jz", "Jw", "D_theta", "fc1", "fc2", "fc3", "fc4", "fs", "w_s", "r", "L", "l",
+              "w_eps", "model_variant", "h_max", "rel_tol", "x0", "y0", "phi0", "vx0", "vy0",
+              "vphi0"]
 INPUTS = {"tau1": "N.m", "tau2": "N.m", "tau3": "N.m", "tau4": "N.m",
           "fx": "m/s", "fy": "m/s", "fw": "rad/s"}
 OUTPUTS = {"x": "m", "y": "m", "phi": "rad", "vx": "m/s", "vy": "m/s", "vphi": "rad/s",
@@ -200,7 +201,7 @@ def test_names_match_the_c_variable_table(make_plant, fmu_info) -> None:
     settable = [v for v in fmu_info.md.modelVariables
                 if v.type == "Real" and (v.causality in {"parameter", "input"}
                                          or v.initial == "exact")]
-    assert len(settable) == 20 + 7 + 4
+    assert len(settable) == 22 + 7 + 4
     for v in settable:
         with pytest.raises(FMICallException):
             plant.fmu.setReal([v.valueReference], [np.nan])

@@ -26,8 +26,11 @@ STATE0 = np.array([0.5, -0.2, 0.3, 0.4, -0.3, 0.6, 0.0, 0.0, 0.0, 0.0])
 START = dict(zip(["x0", "y0", "phi0", "vx0", "vy0", "vphi0"], STATE0[:6], strict=True))
 
 
-def _params(variant: int) -> RobotParams:
-    return RobotParams(model_variant=variant)
+STRIBECK = {"fs": 0.08, "w_s": 0.3}
+
+
+def _params(variant: int, **values: float) -> RobotParams:
+    return RobotParams(model_variant=variant, **values)
 
 
 def _reference(p: RobotParams, u: np.ndarray) -> np.ndarray:
@@ -116,10 +119,22 @@ def test_me_matches_cs_and_reference(fmu_path, make_plant, inputs, references) -
         assert err[3:6].max() <= 1e-6, err
 
 
-@pytest.mark.parametrize("variant", [0, 1])
-def test_derivatives_and_wheel_speeds_match_reference(make_plant, variant: int) -> None:
+def test_cs_with_stribeck_friction_matches_reference(make_plant, inputs) -> None:
+    """The Stribeck term (fs > 0) of model.c is the law of reference.Friction: 5 s of
+    reversing torques at the default integrator settings."""
+    p = _params(0, **STRIBECK)
+    u = inputs[:50]
+    ref = _reference(p, u)
+    _check_close(_cs(make_plant, p, u, {}), ref)
+    # and it matters: without it the motion differs by far more than the tolerance
+    assert np.abs(_reference(_params(0), u) - ref)[:, :2].max() > 1e-3
+
+
+@pytest.mark.parametrize(("variant", "friction"), [(0, {}), (1, {}), (0, STRIBECK)])
+def test_derivatives_and_wheel_speeds_match_reference(make_plant, variant: int,
+                                                      friction: dict) -> None:
     """ME fmi2GetDerivatives and the w1..w4 outputs equal reference.state_derivative, eq. (11)."""
-    p = _params(variant)
+    p = _params(variant, **friction)
     plant = make_plant(kind="me")
     plant.initialize(p.values())
     plant.fmu.enterContinuousTimeMode()

@@ -143,9 +143,9 @@ def truth(name: str) -> float:
 def test_body_rows_equal_world_equation_of_design_section_6():
     """The regressor rows are R(phi)^T times the world-frame equation of docs/design.md §6."""
     rng = np.random.default_rng(3)
-    p = TRUE
+    p = replace(TRUE, fs=0.05, w_s=0.3)    # with the Stribeck term (docs/design.md §2.3)
     r, a = p.r, p.a
-    phi, u, ud = rng.normal(), rng.normal(size=3), rng.normal(size=3)
+    phi, u, ud = rng.normal(), 0.01 * rng.normal(size=3), rng.normal(size=3)
     tau = rng.normal(size=4)
     R = rotation(phi)
     v = R @ u
@@ -154,17 +154,19 @@ def test_body_rows_equal_world_equation_of_design_section_6():
     F = wheel_matrix(phi, a)
     dF = (wheel_matrix(phi + 1e-7, a) - wheel_matrix(phi - 1e-7, a)) / 2e-7 * v[2]
     w = F @ v / r
-    fc = np.asarray(p.fc) * np.tanh(w / p.w_eps)
+    fc = (np.asarray(p.fc) + p.fs * np.exp(-(w / p.w_s) ** 2)) * np.tanh(w / p.w_eps)
     lhs = F.T @ tau / r
     rhs = (mass_matrix(p) @ vdot + p.Jw / r**2 * F.T @ dF @ v + F.T @ (p.D_theta * w + fc) / r)
     # body rows at constant motion (no filtering effect): build from a 1-sample "log"
     f0 = wheel_matrix(0.0, a)
-    row = np.zeros((3, 8))
+    row = np.zeros((3, len(PARAM_NAMES)))
     row[0:2, 0] = (ud + s_u)[0:2]
     row[2, 1] = ud[2]
     row[:, 2] = 4.0 / r**2 * np.array([ud[0], ud[1], a**2 * ud[2]])
     row[:, 3] = f0.T @ (f0 @ u / r) / r
-    row[:, 4:8] = f0.T * np.tanh(f0 @ u / r / p.w_eps)[None, :] / r
+    wb = f0 @ u / r
+    row[:, 4:8] = f0.T * np.tanh(wb / p.w_eps)[None, :] / r
+    row[:, 8] = f0.T @ (np.exp(-(wb / p.w_s) ** 2) * np.tanh(wb / p.w_eps)) / r
     assert np.allclose(row @ default_values(p), R.T @ rhs, rtol=1e-9, atol=1e-9)
     assert np.allclose(R.T @ lhs, f0.T @ tau / r)
 
@@ -400,7 +402,8 @@ def test_json_matches_schema_and_toml_loads(noisy_result, tmp_path):
     out = tmp_path / "res" / "params.json"
     write_results(noisy_result, out)
     doc = json.loads(out.read_text())
-    assert set(doc) == {"parameters", "validation"}
+    assert set(doc) == {"parameters", "model_selection", "validation"}
+    assert doc["model_selection"]["chosen"] == "coulomb"          # no Stribeck in the plant
     assert set(doc["parameters"]) == set(PARAM_NAMES)
     for name, entry in doc["parameters"].items():
         assert isinstance(entry["value"], float), name

@@ -113,7 +113,7 @@ def test_all_defaults(tmp_path):
     p = sc.plant
     expected_plant = {
         "m": 20.0, "Jz": 1.6, "Jw": 0.005, "D_theta": 0.02,
-        "fc1": 0.10, "fc2": 0.12, "fc3": 0.09, "fc4": 0.11,
+        "fc1": 0.10, "fc2": 0.12, "fc3": 0.09, "fc4": 0.11, "fs": 0.0, "w_s": 0.5,
         "r": 0.05, "L": 0.35, "l": 0.25, "w_eps": 0.01, "model_variant": 0, "h_max": 0.01,
         "rel_tol": 1e-11,
         "x0": 0.0, "y0": 0.0, "phi0": 0.0, "vx0": 0.0, "vy0": 0.0, "vphi0": 0.0,

@@ -9,7 +9,7 @@
  *   p'  = v + Rot(phi) f                       body-frame disturbance f (eq. 23-24)
  *   v'  = Mq^-1 (1/r) F^T (tau - D w - Fc(w)) - c vphi [vy, -vx, 0]
  *   Mq  = diag(m + 4Jw/r^2, m + 4Jw/r^2, Jz + 4 a^2 Jw/r^2)
- *   Fc_i = fc_i tanh(w_i / w_eps)
+ *   Fc_i = (fc_i + fs exp(-(w_i / w_s)^2)) tanh(w_i / w_eps)   (Stribeck term off for fs = 0)
  *   c   = (4Jw/r^2) / (m + 4Jw/r^2)  (model_variant 0, Newton-Euler)
  *       = 1                          (model_variant 1, the paper's eq. 10)
  *
@@ -66,6 +66,8 @@ const VarInfo model_real_vars[N_REAL] = {
     [VR_fc2] = {"fc2", KIND_PARAMETER, 0.12},
     [VR_fc3] = {"fc3", KIND_PARAMETER, 0.09},
     [VR_fc4] = {"fc4", KIND_PARAMETER, 0.11},
+    [VR_fs] = {"fs", KIND_PARAMETER, 0.0},
+    [VR_w_s] = {"w_s", KIND_PARAMETER, 0.5},
     [VR_r] = {"r", KIND_PARAMETER, 0.05},
     [VR_L] = {"L", KIND_PARAMETER, 0.35},
     [VR_l] = {"l", KIND_PARAMETER, 0.25},
@@ -120,6 +122,10 @@ int model_check_parameters(const ModelData *d, char *msg, size_t len) {
                  v[VR_D_theta]);
     } else if (!(v[VR_w_eps] > 0.0)) {
         snprintf(msg, len, "w_eps = %g rad/s must be positive", v[VR_w_eps]);
+    } else if (!(v[VR_fs] >= 0.0)) {
+        snprintf(msg, len, "Stribeck torque fs = %g N.m must not be negative", v[VR_fs]);
+    } else if (!(v[VR_w_s] > 0.0)) {
+        snprintf(msg, len, "Stribeck speed w_s = %g rad/s must be positive", v[VR_w_s]);
     } else if (!(v[VR_h_max] > 0.0)) {
         snprintf(msg, len, "h_max = %g s must be positive", v[VR_h_max]);
     } else if (!(v[VR_rel_tol] == 0.0 ||
@@ -162,9 +168,16 @@ void model_derivatives(const ModelData *d, const double *x, double *dx) {
     double w[4], g[4];
 
     wheel_speeds(p, c, s, x, w);
+    const double fs = p[VR_fs], ir_s = 1.0 / p[VR_w_s];
     for (int i = 0; i < 4; i++) {
-        /* wheel torque left after viscous and smooth Coulomb friction */
-        g[i] = p[VR_tau1 + i] - p[VR_D_theta] * w[i] - p[VR_fc1 + i] * tanh(w[i] * ir_eps);
+        /* wheel torque left after viscous, smooth Coulomb and Stribeck friction (the
+           exponential only when the Stribeck term is on: the default costs nothing) */
+        double fc = p[VR_fc1 + i];
+        if (fs != 0.0) {
+            const double q = w[i] * ir_s;
+            fc += fs * exp(-q * q);
+        }
+        g[i] = p[VR_tau1 + i] - p[VR_D_theta] * w[i] - fc * tanh(w[i] * ir_eps);
     }
     /* (1/r) F0^T g: generalized force in the body frame, then rotated to the world frame */
     const double fxb = (g[0] + g[1] + g[2] + g[3]) / r;

@@ -33,7 +33,8 @@ enum {
     VR_m, VR_Jz, VR_Jw, VR_D_theta, VR_fc1, VR_fc2, VR_fc3, VR_fc4,
     VR_r, VR_L, VR_l, VR_w_eps, VR_h_max,
     VR_x0, VR_y0, VR_phi0, VR_vx0, VR_vy0, VR_vphi0,
-    VR_rel_tol,   /* appended, so the value references above stay those of earlier FMUs */
+    /* appended, so the value references above stay those of earlier FMUs */
+    VR_rel_tol, VR_fs, VR_w_s,
     N_REAL
 };
 

@@ -1,0 +1,170 @@
+"""The friction model ladder of identification (docs/design.md §6.8).
+
+Three friction laws of :class:`plant_fmu.reference.Friction`, each a restriction of the next:
+
+* ``viscous``: ``D_theta w`` (``fc1..fc4 = fs = 0``);
+* ``coulomb``: ``D_theta w + fc_i tanh(w / w_eps)`` (``fs = 0``), the paper's model;
+* ``stribeck``: ``D_theta w + (fc_i + fs exp(-(w / w_s)^2)) tanh(w / w_eps)``.
+
+Each is fitted by the linear stage (:func:`identification.regression.fit_linear`) on the
+same rows; ``w_s`` enters nonlinearly and is profiled: the Stribeck fit is repeated on a
+grid of ``w_s`` and refined by a parabola through the best three points (in ``log w_s``).
+The models are compared by the Gaussian log-likelihood of the two row types' residuals,
+``-2 log L = sum over row types of n_type log(sigma_type^2)``. The residuals of the filtered
+equations are correlated over one Savitzky-Golay window (the lag of the HAC covariance), so
+the likelihood counts ``n_eff = samples / window`` independent observations:
+``AIC = (n_eff / samples) (-2 log L) + 2 k``, ``BIC = ... + k log(n_eff)``, ``k`` the number
+of fitted parameters (``w_s`` counted for the Stribeck model). The choice is the model of
+least BIC (AIC, which over-fits at large ``n``, is reported beside it); a Stribeck model
+whose ``fs`` could not be estimated is not a candidate.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from identification.data import IdentData, IdentificationError
+from identification.regression import PARAM_NAMES, LinearEstimate, build_regressor, fit_linear
+from plant_fmu.reference import RobotParams
+
+#: The ladder, simplest first: model name -> the friction parameters it leaves out (fixed 0).
+FRICTION_MODELS: dict[str, tuple[str, ...]] = {
+    "viscous": ("fc1", "fc2", "fc3", "fc4", "fs"),
+    "coulomb": ("fs",),
+    "stribeck": (),
+}
+W_S_GRID = np.geomspace(0.05, 5.0, 7)
+"""Stribeck speeds [rad/s] of the profile (then refined between grid points)."""
+
+
+@dataclass(frozen=True)
+class FrictionModel:
+    """The friction model identification goes on with, and how it was chosen.
+
+    Attributes
+    ----------
+    name : str
+        One of :data:`FRICTION_MODELS`.
+    fix : dict of str to float
+        Friction parameters the model leaves out, fixed at 0 (the user's fixes win).
+    geometry : RobotParams
+        The geometry for the fit: ``w_s`` the profiled Stribeck speed and ``fs`` the linear
+        estimate as its starting value (the Stribeck model), else the given geometry.
+    selection : dict
+        The ``model_selection`` block of the JSON report.
+    """
+
+    name: str
+    fix: dict[str, float]
+    geometry: RobotParams
+    selection: dict
+
+
+def _fit(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, float], window: int,
+         fw: np.ndarray | None) -> LinearEstimate:
+    reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry, window, fw=fw)
+    # fs defaults to 0, which would make its column look unexcited: judge it at the
+    # scale of the Coulomb torques
+    base = geometry.with_values({"fs": float(np.mean(geometry.fc))})
+    return fit_linear(reg, fixed=fixed, base=base, source=fit.source, lag=window)
+
+
+def _m2ll(lin: LinearEstimate) -> float:
+    """``-2 log L`` of the rows (two translation rows and one yaw row per sample)."""
+    n = lin.rows // 3
+    return float(2 * n * np.log(lin.sigma[0] ** 2) + n * np.log(lin.sigma[1] ** 2))
+
+
+def _stribeck(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, float], window: int,
+              fw: np.ndarray | None) -> tuple[float, LinearEstimate]:
+    """Profile ``w_s``: the best grid point, then the vertex of the parabola through it and
+    its neighbours in ``log w_s`` (kept only if it fits better)."""
+    def at(w_s: float) -> tuple[float, LinearEstimate]:
+        lin = _fit(fit, geometry.with_values({"w_s": w_s}), fixed, window, fw)
+        return _m2ll(lin), lin
+
+    grid = [at(w) for w in W_S_GRID]
+    costs = np.array([c for c, _ in grid])
+    i = int(np.argmin(costs))
+    best = (float(W_S_GRID[i]), grid[i][1])
+    if 0 < i < len(W_S_GRID) - 1:
+        x = np.log(W_S_GRID[i - 1: i + 2])
+        a, b, _ = np.polyfit(x, costs[i - 1: i + 2], 2)
+        if a > 0:
+            w_s = float(np.exp(-b / (2 * a)))
+            cost, lin = at(w_s)
+            if cost < costs[i]:
+                best = (w_s, lin)
+    return best
+
+
+def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, float],
+                    window: int, fw: np.ndarray | None = None,
+                    forced: str | None = None) -> FrictionModel:
+    """Fit the ladder on ``fit`` and choose by BIC (module docstring), or take ``forced``.
+
+    Parameters
+    ----------
+    fit : IdentData
+        The fit part of the log.
+    geometry : RobotParams
+        ``r, L, l, w_eps`` and the defaults of the linear stage.
+    fixed : mapping of str to float
+        The user's fixed parameters (they hold in every model).
+    window : int
+        Savitzky-Golay window [samples] of the rows.
+    fw : ndarray, shape (N,), optional
+        Yaw-rate disturbance of the fit part, as for
+        :func:`~identification.regression.build_regressor`.
+    forced : str, optional
+        Fit only this model (``--friction``).
+
+    Returns
+    -------
+    FrictionModel
+        The chosen model, its fixes and geometry, and the ``model_selection`` block:
+        ``chosen``, ``forced``, ``criterion``, ``effective_samples`` and per model ``k``,
+        ``aic``, ``bic``, ``residual_sd_N`` (and ``w_s``, ``fs`` for the Stribeck model).
+
+    Raises
+    ------
+    IdentificationError
+        For an unknown ``forced`` model.
+    """
+    if forced is not None and forced not in FRICTION_MODELS:
+        raise IdentificationError(f"{fit.source}: friction model {forced!r}: expected one of "
+                                  f"{', '.join(FRICTION_MODELS)}")
+    names = [forced] if forced else list(FRICTION_MODELS)
+    samples = fit.n
+    n_eff = max(samples / window, 2.0)
+    models: dict[str, dict] = {}
+    fits: dict[str, tuple[dict[str, float], RobotParams]] = {}
+    for name in names:
+        fix = {**{p: 0.0 for p in FRICTION_MODELS[name]}, **fixed}
+        if name == "stribeck":
+            w_s, lin = _stribeck(fit, geometry, fix, window, fw)
+            fs = float(lin.values[PARAM_NAMES.index("fs")])
+            fs_fitted = bool(lin.estimated[PARAM_NAMES.index("fs")])
+            geom = geometry.with_values({"w_s": w_s, "fs": fs if fs > 0 else geometry.fs})
+            extra = {"w_s": w_s, "fs": fs, "fs_estimated": fs_fitted}
+            k = int(lin.estimated.sum()) + 1
+        else:
+            lin = _fit(fit, geometry, fix, window, fw)
+            geom, extra, k = geometry, {}, int(lin.estimated.sum())
+            fs_fitted = True
+        scaled = n_eff / samples * _m2ll(lin)
+        models[name] = {"k": k, "aic": scaled + 2 * k, "bic": scaled + k * np.log(n_eff),
+                        "residual_sd_N": {"translation": lin.sigma[0],
+                                          "yaw_over_a": lin.sigma[1]},
+                        **extra, "candidate": fs_fitted}
+        fits[name] = (fix, geom)
+    candidates = [n for n in names if models[n]["candidate"]] or names
+    chosen = forced or min(candidates, key=lambda n: models[n]["bic"])
+    fix, geom = fits[chosen]
+    selection = {"chosen": chosen, "forced": forced is not None, "criterion": "BIC",
+                 "effective_samples": n_eff, "models": models}
+    return FrictionModel(chosen, {p: v for p, v in fix.items() if p not in fixed}, geom,
+                         selection)

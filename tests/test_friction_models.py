@@ -1,0 +1,89 @@
+"""The friction model ladder of identification (docs/design.md §6.8) on logs of the real FMU:
+Coulomb + viscous on a plant without Stribeck friction, Stribeck on one with it; --friction
+forces a model; the choices of the command line are the ladder's."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from identification.data import load_log
+from identification.derivatives import sg_window
+from identification.friction_models import FRICTION_MODELS, select_friction
+from mwmr.cli import build_parser, main
+from mwmr.master import run_scenario
+from plant_fmu.reference import RobotParams
+from scenarios.loader import SCENARIO_DIR, load_scenario
+
+TRUE = RobotParams(m=23.0, Jz=1.9, Jw=0.004, D_theta=0.03, fc=(0.08, 0.13, 0.10, 0.12))
+STRIBECK = {"fs": 0.08, "w_s": 0.3}
+NOISY_SENSORS = ["sensors.pose_noise=[0.001, 0.001, 0.002]", "sensors.encoder_counts=4096"]
+
+
+def _fmu_log(out: Path, friction: dict[str, float]) -> Path:
+    """The excitation experiment (60 s at 100 Hz) co-simulated with the FMU, noisy sensors."""
+    plant = {**{k: v for k, v in TRUE.values().items() if k in
+                ("m", "Jz", "Jw", "D_theta", "fc1", "fc2", "fc3", "fc4")}, **friction}
+    overrides = [f"plant.{k}={v}" for k, v in plant.items()] + NOISY_SENSORS
+    run_scenario(load_scenario(SCENARIO_DIR / "excitation.toml", overrides), "open-loop", out,
+                 progress=False)
+    return out / "log.csv"
+
+
+def _ladder(log: Path):
+    data = load_log(log)
+    fit = data.slice(0, int(round(0.75 * data.n)))   # the fit part of identify's default
+    return select_friction(fit, RobotParams(), {}, sg_window(fit.dt))
+
+
+@pytest.fixture(scope="module")
+def coulomb_log(tmp_path_factory) -> Path:
+    return _fmu_log(tmp_path_factory.mktemp("coulomb"), {})
+
+
+def test_ladder_picks_coulomb_without_stribeck_friction(coulomb_log):
+    model = _ladder(coulomb_log)
+    sel = model.selection
+    assert sel["chosen"] == model.name == "coulomb" and not sel["forced"]
+    assert model.fix == {"fs": 0.0}
+    bic = {n: m["bic"] for n, m in sel["models"].items()}
+    assert list(bic) == list(FRICTION_MODELS)
+    assert bic["coulomb"] < bic["stribeck"] < bic["viscous"]
+    # the Stribeck fit finds almost nothing: its fs is a few per cent of the Coulomb torques
+    assert sel["models"]["stribeck"]["fs"] < 0.01
+
+
+def test_ladder_picks_stribeck_on_a_stribeck_plant(tmp_path):
+    model = _ladder(_fmu_log(tmp_path, STRIBECK))
+    sel = model.selection
+    assert model.name == "stribeck" and model.fix == {}
+    assert sel["models"]["stribeck"]["bic"] < sel["models"]["coulomb"]["bic"] - 100
+    # the profiled Stribeck speed and the linear estimate of fs are near the plant's
+    assert model.geometry.w_s == pytest.approx(STRIBECK["w_s"], rel=0.35)
+    assert model.geometry.fs == pytest.approx(STRIBECK["fs"], rel=0.15)
+
+
+def test_friction_option_forces_a_model(coulomb_log, tmp_path, capsys):
+    short = tmp_path / "short.csv"
+    pd.read_csv(coulomb_log).iloc[:800].to_csv(short, index=False)
+    out = tmp_path / "fit.json"
+    assert main(["identify", str(short), "--out", str(out), "--friction", "coulomb"]) == 0
+    doc = json.loads(out.read_text())
+    sel = doc["model_selection"]
+    assert sel["chosen"] == "coulomb" and sel["forced"] and list(sel["models"]) == ["coulomb"]
+    fs = doc["parameters"]["fs"]
+    assert fs["fixed"] and fs["value"] == 0.0 and "friction model 'coulomb'" in fs["reason"]
+    assert all(doc["parameters"][f"fc{i}"]["identifiable"] for i in range(1, 5))
+    assert "friction model: coulomb (forced" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exc:                 # argparse: exit status 2
+        main(["identify", str(short), "--out", str(out), "--friction", "dry"])
+    assert exc.value.code == 2 and "invalid choice: 'dry'" in capsys.readouterr().err
+
+
+def test_command_line_choices_are_the_ladder():
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    action = next(a for a in sub.choices["identify"]._actions if a.dest == "friction")
+    assert tuple(action.choices) == tuple(FRICTION_MODELS)
