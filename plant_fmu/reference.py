@@ -292,7 +292,10 @@ class Friction:
             Torque per wheel [N m], the broadcast shape of ``fc`` and ``w``.
         """
         w = np.asarray(w)
-        return (self.fc + self.fs * np.exp(-(w / self.w_s) ** 2)) * np.tanh(w / self.w_eps)
+        smooth_sign = np.tanh(w / self.w_eps)
+        if np.ndim(self.fs) == 0 and self.fs == 0.0:
+            return self.fc * smooth_sign    # no Stribeck term (the default): no exp, 3 us less
+        return (self.fc + self.fs * np.exp(-(w / self.w_s) ** 2)) * smooth_sign
 
     def net(self, tau: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Wheel torque left after friction, ``tau - D_theta w - feedforward(w)``.

@@ -683,11 +683,11 @@ static void integrate_fixed(const ModelData *d, double *x, double H, double h_ma
     for (long k = 0; k < n; k++) rk4_step(d, x, h);
 }
 
-/* Embedded explicit Runge-Kutta pair, first same as last (docs/design.md §3.3). */
+/* Embedded explicit Runge-Kutta pair, first same as last (docs/design.md §3.3).  The nodes c
+   are not needed: with inputs held, the right-hand side does not depend on time. */
 #define ERK_STAGES 7
 typedef struct {
     double a[ERK_STAGES][ERK_STAGES];  /* a[i][j], j < i; the last row is b (FSAL) */
-    double c[ERK_STAGES];
     double e[ERK_STAGES];              /* b - b_hat: the local error estimate */
     double order;                      /* of the error estimate (the lower order) */
 } Tableau;
@@ -701,7 +701,6 @@ static const Tableau DOPRI5 = {
           {19372.0 / 6561, -25360.0 / 2187, 64448.0 / 6561, -212.0 / 729},
           {9017.0 / 3168, -355.0 / 33, 46732.0 / 5247, 49.0 / 176, -5103.0 / 18656},
           {35.0 / 384, 0.0, 500.0 / 1113, 125.0 / 192, -2187.0 / 6784, 11.0 / 84}},
-    .c = {0.0, 1.0 / 5, 3.0 / 10, 4.0 / 5, 8.0 / 9, 1.0, 1.0},
     .e = {71.0 / 57600, 0.0, -71.0 / 16695, 71.0 / 1920, -17253.0 / 339200, 22.0 / 525,
           -1.0 / 40},
     .order = 4.0,
