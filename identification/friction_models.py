@@ -7,8 +7,10 @@ Three friction laws of :class:`plant_fmu.reference.Friction`, each a restriction
 * ``stribeck``: ``D_theta w + (fc_i + fs exp(-(w / w_s)^2)) tanh(w / w_eps)``.
 
 Each is fitted by the linear stage (:func:`identification.regression.fit_linear`) on the
-same rows; ``w_s`` enters nonlinearly and is profiled: the Stribeck fit is repeated on a
-grid of ``w_s`` and refined by a parabola through the best three points (in ``log w_s``).
+same rows; ``w_s`` enters nonlinearly and is profiled first: the weighted residual of the
+Coulomb model's columns plus the ``fs`` column (plain least squares, rows weighted as in
+the Coulomb fit) on a grid of ``w_s``, refined by a parabola through the best three points
+(in ``log w_s``).
 The models are compared by the Gaussian log-likelihood of the two row types' residuals,
 ``-2 log L = sum over row types of n_type log(sigma_type^2)``. The residuals of the filtered
 equations are correlated over one Savitzky-Golay window (the lag of the HAC covariance), so
@@ -36,7 +38,7 @@ FRICTION_MODELS: dict[str, tuple[str, ...]] = {
     "coulomb": ("fs",),
     "stribeck": (),
 }
-W_S_GRID = np.geomspace(0.05, 5.0, 7)
+W_S_GRID = np.geomspace(0.05, 5.0, 13)
 """Stribeck speeds [rad/s] of the profile (then refined between grid points)."""
 
 
@@ -78,27 +80,37 @@ def _m2ll(lin: LinearEstimate) -> float:
     return float(2 * n * np.log(lin.sigma[0] ** 2) + n * np.log(lin.sigma[1] ** 2))
 
 
-def _stribeck(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, float], window: int,
-              fw: np.ndarray | None) -> tuple[float, LinearEstimate]:
-    """Profile ``w_s``: the best grid point, then the vertex of the parabola through it and
-    its neighbours in ``log w_s`` (kept only if it fits better)."""
-    def at(w_s: float) -> tuple[float, LinearEstimate]:
-        lin = _fit(fit, geometry.with_values({"w_s": w_s}), fixed, window, fw)
-        return _m2ll(lin), lin
+def _stribeck(fit: IdentData, geometry: RobotParams, coulomb: LinearEstimate, window: int,
+              fw: np.ndarray | None) -> float:
+    """The profiled ``w_s``: least weighted residual of the Coulomb model's fitted columns
+    plus ``fs``, solved without bounds (its parameters held as in ``coulomb``, rows weighted
+    by its residual levels), on the grid, then at the vertex of the parabola through the
+    best point and its neighbours in ``log w_s`` (kept if better)."""
+    j = PARAM_NAMES.index("fs")
+    free = coulomb.estimated.copy()
+    free[j] = True
+    rows = coulomb.rows // 3
+    sig_t, sig_r = (max(sig, 1e-12) for sig in coulomb.sigma)
+    weights = np.tile([1.0 / sig_t, 1.0 / sig_t, 1.0 / sig_r], rows)
 
-    grid = [at(w) for w in W_S_GRID]
-    costs = np.array([c for c, _ in grid])
+    def cost(w_s: float) -> float:
+        reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry.with_values({"w_s": w_s}),
+                              window, fw=fw)
+        rhs = (reg.b - reg.A[:, ~free] @ coulomb.values[~free]) * weights
+        a = reg.A[:, free] * weights[:, None]
+        x = np.linalg.lstsq(a, rhs, rcond=None)[0]
+        return float(np.sum((rhs - a @ x) ** 2))
+
+    costs = np.array([cost(w) for w in W_S_GRID])
     i = int(np.argmin(costs))
-    best = (float(W_S_GRID[i]), grid[i][1])
+    w_s = float(W_S_GRID[i])
     if 0 < i < len(W_S_GRID) - 1:
-        x = np.log(W_S_GRID[i - 1: i + 2])
-        a, b, _ = np.polyfit(x, costs[i - 1: i + 2], 2)
-        if a > 0:
-            w_s = float(np.exp(-b / (2 * a)))
-            cost, lin = at(w_s)
-            if cost < costs[i]:
-                best = (w_s, lin)
-    return best
+        a2, a1, _ = np.polyfit(np.log(W_S_GRID[i - 1: i + 2]), costs[i - 1: i + 2], 2)
+        if a2 > 0:
+            vertex = float(np.exp(-a1 / (2 * a2)))
+            if cost(vertex) < costs[i]:
+                w_s = vertex
+    return w_s
 
 
 def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, float],
@@ -142,10 +154,13 @@ def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, f
     n_eff = max(samples / window, 2.0)
     models: dict[str, dict] = {}
     fits: dict[str, tuple[dict[str, float], RobotParams]] = {}
+    coulomb = None
     for name in names:
         fix = {**{p: 0.0 for p in FRICTION_MODELS[name]}, **fixed}
         if name == "stribeck":
-            w_s, lin = _stribeck(fit, geometry, fix, window, fw)
+            coulomb = coulomb or _fit(fit, geometry, {"fs": 0.0, **fixed}, window, fw)
+            w_s = _stribeck(fit, geometry, coulomb, window, fw)
+            lin = _fit(fit, geometry.with_values({"w_s": w_s}), fix, window, fw)
             fs = float(lin.values[PARAM_NAMES.index("fs")])
             fs_fitted = bool(lin.estimated[PARAM_NAMES.index("fs")])
             geom = geometry.with_values({"w_s": w_s, "fs": fs if fs > 0 else geometry.fs})
@@ -155,8 +170,10 @@ def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, f
             lin = _fit(fit, geometry, fix, window, fw)
             geom, extra, k = geometry, {}, int(lin.estimated.sum())
             fs_fitted = True
+            if name == "coulomb":
+                coulomb = lin
         scaled = n_eff / samples * _m2ll(lin)
-        models[name] = {"k": k, "aic": scaled + 2 * k, "bic": scaled + k * np.log(n_eff),
+        models[name] = {"k": k, "aic": scaled + 2 * k, "bic": float(scaled + k * np.log(n_eff)),
                         "residual_sd_N": {"translation": lin.sigma[0],
                                           "yaw_over_a": lin.sigma[1]},
                         **extra, "candidate": fs_fitted}

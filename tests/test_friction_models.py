@@ -68,7 +68,7 @@ def test_ladder_picks_stribeck_on_a_stribeck_plant(tmp_path):
 
 def test_friction_option_forces_a_model(coulomb_log, tmp_path, capsys):
     short = tmp_path / "short.csv"
-    pd.read_csv(coulomb_log).iloc[:800].to_csv(short, index=False)
+    pd.read_csv(coulomb_log).iloc[:400].to_csv(short, index=False)
     out = tmp_path / "fit.json"
     assert main(["identify", str(short), "--out", str(out), "--friction", "coulomb"]) == 0
     doc = json.loads(out.read_text())
