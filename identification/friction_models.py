@@ -139,7 +139,8 @@ def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, f
     FrictionModel
         The chosen model, its fixes and geometry, and the ``model_selection`` block:
         ``chosen``, ``forced``, ``criterion``, ``effective_samples`` and per model ``k``,
-        ``aic``, ``bic``, ``residual_sd_N`` (and ``w_s``, ``fs`` for the Stribeck model).
+        ``aic``, ``bic``, ``residual_sd_N``, ``candidate`` (and ``w_s``, ``fs``,
+        ``fs_estimated`` for the Stribeck model).
 
     Raises
     ------
