@@ -14,6 +14,7 @@ import time
 
 import cloudpickle
 import dask
+import distributed  # noqa: F401 - loads its config defaults before dask.config.set below
 import pandas as pd
 import pytest
 
