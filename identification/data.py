@@ -2,7 +2,9 @@
 
 The input is a CSV with at least ``time tau1..tau4 theta1..theta4 x y phi``; the
 co-simulation master's ``log.csv`` is one (its other columns are ignored). Row k holds the
-outputs measured at ``t_k`` and the torques applied on ``[t_k, t_k+1)`` (zero-order hold).
+outputs measured at ``t_k`` and the torques at ``t_k``: applied on ``[t_k, t_k+1)``
+(zero-order hold, the default) or samples of a continuous torque (first-order hold,
+:data:`INPUT_HOLDS`).
 Logs written elsewhere can be used through a column mapping ``{their name: our name}``.
 
 Every problem is an :class:`IdentificationError` whose message names the file and what is
@@ -40,9 +42,36 @@ validation part all need data; 200 rows are 2 s at 100 Hz."""
 TIME_JITTER = 1e-3
 """Largest accepted deviation of a time step from the median step, relative to it."""
 
+INPUT_HOLDS = ("zoh", "foh")
+"""``--input-hold``: how the logged torques act between samples (docs/design.md §6.1).
+``zoh``: held on ``[t_k, t_k+1)`` (what the co-simulation master and most motor drivers
+apply); ``foh``: samples of a continuous signal, linear between them."""
+
+
 
 class IdentificationError(ValueError):
     """A log that cannot be used for identification; the message says which file and why."""
+
+
+def check_hold(hold: str, source: str) -> str:
+    """``hold`` if it is one of :data:`INPUT_HOLDS`, else an IdentificationError.
+
+    Parameters
+    ----------
+    hold : str
+        The input hold asked for.
+    source : str
+        Where it was asked for (for the message).
+
+    Returns
+    -------
+    str
+        ``hold``.
+    """
+    if hold not in INPUT_HOLDS:
+        raise IdentificationError(f"{source}: --input-hold {hold!r}: expected one of "
+                                  f"{', '.join(INPUT_HOLDS)}")
+    return hold
 
 
 @dataclass(frozen=True)
@@ -54,7 +83,8 @@ class IdentData:
     time : ndarray, shape (N,)
         Sample instants [s].
     tau : ndarray, shape (N, 4)
-        Torques [N m] held on ``[t_k, t_k+1)``.
+        Torques [N m] at the samples (how they act between samples is the input hold of
+        :data:`INPUT_HOLDS`, chosen by the caller).
     theta : ndarray, shape (N, 4)
         Cumulative encoder angles [rad].
     pose : ndarray, shape (N, 3)

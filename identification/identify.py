@@ -8,7 +8,13 @@ Pipeline (each step in its own module):
    derivatives of the encoder angles, the projected equations of docs/design.md §6,
    bounded weighted least squares, covariance and collinearity checks;
 3. :mod:`identification.output_error` refines the estimate by output error;
-4. :mod:`identification.validate` runs the model free on the held-out data (NRMSE %).
+4. :mod:`identification.residuals` analyses its residuals (whiteness, correlation with the
+   inputs, fit %) and gives the verdict ``model_adequate``;
+5. :mod:`identification.validate` runs the model free on the held-out data (NRMSE %).
+
+The input hold (``zoh`` or ``foh``, :data:`identification.data.INPUT_HOLDS`) says how the
+logged torques act between samples; it is used by the regression, the output-error
+simulation and the validation alike.
 
 Verdicts. A parameter is reported ``identifiable: false`` (with the reason) when its column
 is not excited or nearly dependent on others (then it is held at its default, docs/design.md
@@ -19,7 +25,10 @@ identified from a log without excitation), as is a log where no parameter appear
 partial rank deficiency (e.g. a log with translation only, which leaves Jz and Jw, and the
 split between m and Jw, undetermined) is reported through the verdicts.
 
-Intervals are ``estimate +- 1.96 sd`` clipped below at 0 (all parameters are >= 0).
+Intervals (clipped below at 0, all parameters are >= 0): ``ci95`` is the wider of the
+nominal interval ``ci95_nominal`` (white residuals or simulated encoder quantization) and
+the cluster-robust one over the output-error segments, which holds when the residuals are
+correlated (docs/design.md §6.6).
 
 Disturbances and notes. Identification experiments have no disturbance, but a log from a
 closed-loop run may: its yaw part ``fw`` turns the body under the wheel-driven velocity and
@@ -42,9 +51,20 @@ from pathlib import Path
 
 import numpy as np
 
-from identification.data import MIN_SAMPLES, IdentData, IdentificationError, load_log
+from identification.data import (
+    MIN_SAMPLES,
+    IdentData,
+    IdentificationError,
+    check_hold,
+    load_log,
+)
 from identification.derivatives import sg_window, yaw_drift
-from identification.output_error import SIGMA_FLOOR, OEResult, fit_output_error
+from identification.output_error import (
+    SIGMA_FLOOR,
+    OEResult,
+    fit_output_error,
+    robust_quantile,
+)
 from identification.regression import (
     PARAM_NAMES,
     LinearEstimate,
@@ -52,6 +72,7 @@ from identification.regression import (
     default_values,
     fit_linear,
 )
+from identification.residuals import ResidualAnalysis, analyse
 from identification.validate import ValidationResult, validate
 from plant_fmu.reference import PARAMETER, RobotParams
 
@@ -86,6 +107,10 @@ class ParameterEstimate:
         Estimate of the linear stage (None when it did not estimate the parameter).
     linear_ci95 : tuple of (float or None, float or None)
         Its 95 % interval, clipped below at 0.
+    ci95_nominal : tuple of (float or None, float or None)
+        The nominal interval of the final value (white residuals or simulated encoder
+        quantization), clipped below at 0; ``ci95`` when the value is not from the
+        output-error fit.
     """
 
     name: str
@@ -96,6 +121,7 @@ class ParameterEstimate:
     fixed: bool = False
     linear_value: float | None = None
     linear_ci95: tuple[float | None, float | None] = (None, None)
+    ci95_nominal: tuple[float | None, float | None] = (None, None)
 
     @property
     def unit(self) -> str:
@@ -129,6 +155,10 @@ class IdentResult:
         Wall-clock time per stage [s].
     notes : list of str
         Warnings for the report (module docstring).
+    diagnostics : ResidualAnalysis or None
+        The residual analysis of the output-error fit (None when not run).
+    input_hold : str
+        How the torques were taken to act between samples.
     """
 
     source: str
@@ -141,6 +171,8 @@ class IdentResult:
     fit_samples: int
     timings: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    diagnostics: ResidualAnalysis | None = None
+    input_hold: str = "zoh"
 
     def params(self) -> RobotParams:
         """The identified robot (non-identifiable parameters at their held value).
@@ -157,7 +189,8 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
              fix: Mapping[str, float] | None = None,
              validation_log: str | Path | None = None, holdout: float = 0.25,
              geometry: RobotParams | None = None, refine: bool = True,
-             time_unit: str = "s", angle_unit: str = "rad") -> IdentResult:
+             time_unit: str = "s", angle_unit: str = "rad",
+             input_hold: str = "zoh") -> IdentResult:
     """Identify ``m, Jz, Jw, D_theta, fc1..fc4`` from the CSV log at ``log_path``.
 
     Parameters
@@ -181,6 +214,9 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
         Run the output-error stage (else report the linear estimate).
     time_unit, angle_unit : str
         Units of the logs' time and angle columns (``s``/``ms``/``us``, ``rad``/``deg``).
+    input_hold : str
+        ``zoh`` (torques held between samples) or ``foh`` (samples of a continuous
+        torque, linear between them); see docs/design.md §6.1.
 
     Returns
     -------
@@ -196,7 +232,7 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
     data = load_log(log_path, columns, **units)
     val = load_log(validation_log, columns, **units) if validation_log is not None else None
     return identify_data(data, fix=fix, validation=val, holdout=holdout, geometry=geometry,
-                         refine=refine)
+                         refine=refine, input_hold=input_hold)
 
 
 def _check_fix(fix: Mapping[str, float] | None, source: str) -> dict[str, float]:
@@ -222,7 +258,8 @@ def _check_fix(fix: Mapping[str, float] | None, source: str) -> dict[str, float]
 
 def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
                   validation: IdentData | None = None, holdout: float = 0.25,
-                  geometry: RobotParams | None = None, refine: bool = True) -> IdentResult:
+                  geometry: RobotParams | None = None, refine: bool = True,
+                  input_hold: str = "zoh") -> IdentResult:
     """:func:`identify` on an already loaded log (and optional validation log).
 
     Parameters
@@ -239,6 +276,8 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
         As for :func:`identify`.
     refine : bool
         Run the output-error stage.
+    input_hold : str
+        As for :func:`identify`.
 
     Returns
     -------
@@ -252,6 +291,7 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
         torques, or a log where no parameter can be estimated.
     """
     geometry = geometry or RobotParams()
+    hold = check_hold(input_hold, data.source)
     fixed = _check_fix(fix, data.source)
     timings: dict[str, float] = {}
     if validation is not None:
@@ -290,7 +330,7 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
             f"{np.sqrt(np.mean(fw**2)):.3g} rad/s, noise {drift.noise:.2g}); estimated as "
             "phidot - vphi and included in the model (it turns the body under the "
             "wheel-driven velocity)")
-    reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry, window, fw=fw)
+    reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry, window, fw=fw, hold=hold)
     lin = fit_linear(reg, fixed=fixed, base=geometry, source=data.source, lag=window)
     timings["linear_s"] = time.perf_counter() - t0
 
@@ -305,13 +345,22 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
     fitted = [n for n, e in zip(PARAM_NAMES, lin.estimated, strict=True)
               if e and n not in uncertain]
     oe: OEResult | None = None
+    diagnostics: ResidualAnalysis | None = None
     final_values, final_ci = start.copy(), lin.ci95.copy()
+    nominal_ci = final_ci
     if refine and fitted:
         oe = fit_output_error(fit, geometry, dict(zip(PARAM_NAMES, start, strict=True)),
-                              fitted, fw=fw)
+                              fitted, fw=fw, hold=hold)
         timings["output_error_s"] = oe.wall_s
+        t0 = time.perf_counter()
+        idx = oe.segment_index
+        diagnostics = analyse(oe.residuals, fit.tau[idx],
+                              np.concatenate([fit.theta[idx], fit.pose[idx]], axis=-1),
+                              encoder_step=oe.encoder_step)
+        timings["residual_analysis_s"] = time.perf_counter() - t0
         if oe.improved:
             final_values, final_ci = oe.values.copy(), oe.ci95.copy()
+            nominal_ci = oe.ci95_nominal
         else:
             notes.append("the output-error fit did not improve on the linear estimate "
                          f"(encoder residual {oe.theta_rms:.3g} rad vs "
@@ -341,7 +390,8 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
                 reason = f"95 % interval +-{half:.3g} is wider than the value {value:.3g}"
             parameters[name] = ParameterEstimate(
                 name, value, (max(lo, 0.0), hi), reason is None, reason,
-                linear_value=float(lin.values[j]), linear_ci95=lin_ci)
+                linear_value=float(lin.values[j]), linear_ci95=lin_ci,
+                ci95_nominal=(max(float(nominal_ci[j, 0]), 0.0), float(nominal_ci[j, 1])))
 
     if oe is not None and oe.noise_estimate is not None:
         pose_ratio = max(oe.sigma[c] / max(oe.noise_estimate[c], SIGMA_FLOOR)
@@ -353,12 +403,13 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
                 "fit")
     result = IdentResult(source=data.source, parameters=parameters, linear=lin,
                          output_error=oe, validation=None, validation_note=note,
-                         geometry=geometry, fit_samples=fit.n, timings=timings, notes=notes)
+                         geometry=geometry, fit_samples=fit.n, timings=timings, notes=notes,
+                         diagnostics=diagnostics, input_hold=hold)
     if val is not None:
         t0 = time.perf_counter()
         vdrift = yaw_drift(val.theta, val.pose[:, 2], val.dt, geometry)
         result.validation = validate(result.params(), val, note,
-                                     fw=vdrift.fw if vdrift.significant else None)
+                                     fw=vdrift.fw if vdrift.significant else None, hold=hold)
         timings["validation_s"] = time.perf_counter() - t0
         worst = min(result.validation.nrmse[f"w{i}"] for i in range(1, 5))
         if not worst >= POOR_FIT:
@@ -371,7 +422,38 @@ def _num(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
-def result_json(result: IdentResult, plot_name: str | None = None) -> dict:
+def diagnostics_json(diag: ResidualAnalysis, plot_name: str | None = None) -> dict:
+    """The ``diagnostics`` block of the JSON report (docs/design.md §6.8).
+
+    Parameters
+    ----------
+    diag : ResidualAnalysis
+        The residual analysis.
+    plot_name : str, optional
+        File name of the residual plot.
+
+    Returns
+    -------
+    dict
+        ``model_adequate``, the findings, the thresholds and, per output channel,
+        ``whiteness_p``, ``cross_correlation_max`` (and its limit), ``fit_percent``,
+        ``rms``, ``judged``.
+    """
+    outputs = {name: {"whiteness_p": _num(diag.whiteness_p[name]),
+                      "cross_correlation_max": _num(diag.cross_correlation_max[name]),
+                      "fit_percent": _num(diag.fit_percent[name]),
+                      "cross_correlation_limit": _num(diag.cross_limit[name]),
+                      "rms": _num(diag.rms[name]), "judged": diag.judged[name]}
+               for name in diag.whiteness_p}
+    return {"model_adequate": diag.adequate, "findings": list(diag.findings),
+            "samples": diag.samples, "max_lag": int(diag.lags[-1]),
+            "band99": _num(diag.band), "whiteness_p_limit": _num(diag.p_limit),
+            "encoders_calibrated_for_quantization": diag.calibrated, "outputs": outputs,
+            "plot": plot_name}
+
+
+def result_json(result: IdentResult, plot_name: str | None = None,
+                resid_plot: str | None = None) -> dict:
     """The JSON document of docs/design.md §5a for ``result``.
 
     Parameters
@@ -380,15 +462,19 @@ def result_json(result: IdentResult, plot_name: str | None = None) -> dict:
         What :func:`identify` returned.
     plot_name : str, optional
         File name of the validation plot, recorded under ``validation.plot``.
+    resid_plot : str, optional
+        File name of the residual plot, recorded under ``diagnostics.plot``.
 
     Returns
     -------
     dict
-        ``{"parameters": ..., "validation": ...}``; non-finite numbers as None.
+        ``{"parameters": ..., "validation": ..., "diagnostics": ...}`` (diagnostics None
+        without the output-error stage); non-finite numbers as None.
     """
     params = {}
     for name, p in result.parameters.items():
         entry = {"value": _num(p.value), "ci95": [_num(p.ci95[0]), _num(p.ci95[1])],
+                 "ci95_nominal": [_num(p.ci95_nominal[0]), _num(p.ci95_nominal[1])],
                  "identifiable": bool(p.identifiable), "reason": p.reason,
                  "unit": p.unit, "fixed": p.fixed}
         if p.linear_value is not None:
@@ -399,6 +485,7 @@ def result_json(result: IdentResult, plot_name: str | None = None) -> dict:
     fit = {
         "log": result.source,
         "samples": result.fit_samples,
+        "input_hold": result.input_hold,
         "linear": {"rows": lin.rows, "condition_number": _num(lin.condition_number),
                    "vif": {n: _num(v) for n, v in zip(PARAM_NAMES, lin.vif, strict=True)
                            if math.isfinite(v)},
@@ -412,7 +499,10 @@ def result_json(result: IdentResult, plot_name: str | None = None) -> dict:
                                "residual_rms": oe.sigma,
                                "encoder_step_rad": oe.encoder_step,
                                "covariance": "white residuals" if oe.encoder_step is None
-                               else "simulated encoder quantization + white pose noise"}
+                               else "simulated encoder quantization + white pose noise",
+                               "ci95": "wider of the nominal and the cluster-robust "
+                               f"(over {oe.n_segments} segments, t quantile "
+                               f"{robust_quantile(oe.n_segments):.3f}) intervals"}
     val = result.validation
     validation: dict = {"data": result.validation_note, "notes": list(result.notes),
                         "fit": fit}
@@ -420,7 +510,9 @@ def result_json(result: IdentResult, plot_name: str | None = None) -> dict:
         validation.update(samples=val.samples,
                           nrmse_percent={k: _num(v) for k, v in val.nrmse.items()},
                           plot=plot_name)
-    return {"parameters": params, "validation": validation}
+    diag = result.diagnostics
+    return {"parameters": params, "validation": validation,
+            "diagnostics": diagnostics_json(diag, resid_plot) if diag is not None else None}
 
 
 def parameter_toml(result: IdentResult) -> str:
@@ -479,5 +571,18 @@ def format_table(result: IdentResult) -> str:
         rows.append(f"validation ({result.validation_note}), NRMSE fit %: {fits}")
     else:
         rows.append(f"validation: {result.validation_note}")
+    diag = result.diagnostics
+    if diag is not None:
+        rows.append(f"residuals (input hold {result.input_hold}, {diag.samples} samples, "
+                    f"lags <= {diag.lags[-1]}): {'output':<7} {'whiteness p':>11} "
+                    f"{'max |xcorr|':>11} {'limit':>6} {'fit %':>9}")
+        for name, p in diag.whiteness_p.items():
+            judged = "" if diag.judged[name] else "  (below resolution, not judged)"
+            rows.append(f"  {name:<7} {p:>11.3g} {diag.cross_correlation_max[name]:>11.3f} "
+                        f"{diag.cross_limit[name]:>6.3f} {diag.fit_percent[name]:>9.4f}"
+                        f"{judged}")
+        verdict = "yes" if diag.adequate else "NO: " + "; ".join(diag.findings)
+        rows.append(f"model adequate (whiteness p >= {diag.p_limit:.2g}, |xcorr| <= limit): "
+                    f"{verdict}")
     rows += [f"note: {n}" for n in result.notes]
     return "\n".join(rows)

@@ -57,6 +57,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.stats import t as student_t
 
 from identification.data import IdentData
 from identification.derivatives import noise_std, sg, sg_window
@@ -194,7 +195,8 @@ class BodySimulator:
                 "imt": imt, "ijt": ijt}
 
     def simulate(self, values: np.ndarray, u0: np.ndarray, tau: np.ndarray, dt: float,
-                 n_sub: int, fw: np.ndarray | None = None) -> np.ndarray:
+                 n_sub: int, fw: np.ndarray | None = None,
+                 tau_end: np.ndarray | None = None) -> np.ndarray:
         """Trajectories at the log samples.
 
         Parameters
@@ -204,7 +206,7 @@ class BodySimulator:
         u0 : ndarray, shape (3, B, S)
             Initial body velocities [m/s, m/s, rad/s].
         tau : ndarray, shape (L-1, 4, S)
-            Torques [N m] held on each log step.
+            Torques [N m] at the start of each log step, held on it unless ``tau_end``.
         dt : float
             Log step [s].
         n_sub : int
@@ -212,6 +214,9 @@ class BodySimulator:
             down, at least 2).
         fw : ndarray, shape (L-1, S), optional
             Yaw-rate disturbance [rad/s] held on each step.
+        tau_end : ndarray, shape (L-1, 4, S), optional
+            Torques at the end of each step: the torque is then linear from ``tau`` to
+            ``tau_end`` over the step (first-order hold, docs/design.md §6.6).
 
         Returns
         -------
@@ -232,18 +237,26 @@ class BodySimulator:
         mid = np.empty((n_steps, 6, n))
         out[0] = y
         h = dt / n_sub
-        taus = np.repeat(np.asarray(tau, dtype=float)[:, :, None, :], b, axis=2)
-        taus = taus.reshape(n_steps, 4, n)
+        def batch(x: np.ndarray) -> np.ndarray:
+            return np.repeat(np.asarray(x, dtype=float)[:, :, None, :], b,
+                             axis=2).reshape(n_steps, 4, n)
+
+        taus = batch(tau)
+        slopes = None if tau_end is None else (batch(tau_end) - taus) / dt
         fws = None if fw is None else np.repeat(np.asarray(fw, dtype=float)[:, None, :], b,
                                                 axis=1).reshape(n_steps, n)
         for j in range(n_steps):
-            tq = taus[j]
+            t0 = t1 = t2 = taus[j]
             fj = None if fws is None else fws[j]
             for i in range(n_sub):
-                k1 = self._rates(y, tq, prm, fj)
-                k2 = self._rates(y + (0.5 * h) * k1, tq, prm, fj)
-                k3 = self._rates(y + (0.5 * h) * k2, tq, prm, fj)
-                k4 = self._rates(y + h * k3, tq, prm, fj)
+                if slopes is not None:      # torque at the RK4 stage times
+                    t0 = taus[j] + (i * h) * slopes[j]
+                    t1 = t0 + (0.5 * h) * slopes[j]
+                    t2 = t0 + h * slopes[j]
+                k1 = self._rates(y, t0, prm, fj)
+                k2 = self._rates(y + (0.5 * h) * k1, t1, prm, fj)
+                k3 = self._rates(y + (0.5 * h) * k2, t1, prm, fj)
+                k4 = self._rates(y + h * k3, t2, prm, fj)
                 y = y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
                 if i == half - 1:
                     mid[j] = y
@@ -284,9 +297,16 @@ class OEResult:
     values : ndarray, shape (8,)
         Estimates (fixed/held ones at their value).
     cov : ndarray, shape (8, 8)
-        Covariance, zero for parameters not fitted.
+        Nominal covariance (white residuals or simulated quantization, module docstring),
+        zero for parameters not fitted.
+    cov_robust : ndarray, shape (8, 8)
+        Cluster-robust (sandwich) covariance over the segments, zero for parameters not
+        fitted.
     ci95 : ndarray, shape (8, 2)
-        95 % intervals ``values +- 1.96 sd``.
+        The reported 95 % intervals: the wider of ``ci95_nominal`` and
+        ``values +- t sd_robust`` (module docstring).
+    ci95_nominal : ndarray, shape (8, 2)
+        ``values +- 1.96 sd`` from ``cov``.
     fitted : ndarray of bool, shape (8,)
         Which were fitted.
     sigma : dict of str to float
@@ -312,11 +332,20 @@ class OEResult:
         [rad].
     noise_estimate : dict of str to float or None
         White-noise level per channel from the SG residual.
+    residuals : ndarray, shape (S, L, 7) or None
+        Measured minus simulated channels (CHANNELS order) at the solution, per segment,
+        offsets eliminated (:meth:`_Problem.raw_residuals`).
+    segment_index : ndarray of int, shape (S, L) or None
+        The samples of the fitted data that each segment covers.
+    hold : str
+        The input hold used (:data:`identification.data.INPUT_HOLDS`).
     """
 
     values: np.ndarray
     cov: np.ndarray
+    cov_robust: np.ndarray
     ci95: np.ndarray
+    ci95_nominal: np.ndarray
     fitted: np.ndarray
     sigma: dict[str, float]
     cost: float
@@ -331,6 +360,9 @@ class OEResult:
     start_theta_rms: float = float("nan")
     theta_rms: float = float("nan")
     noise_estimate: dict[str, float] | None = None
+    residuals: np.ndarray | None = None
+    segment_index: np.ndarray | None = None
+    hold: str = "zoh"
 
     @property
     def improved(self) -> bool:
@@ -372,6 +404,35 @@ def quantization_step(theta: np.ndarray, tol: float = 1e-3) -> float | None:
     if np.max(np.abs(k - np.round(k))) > tol:
         return None
     return q
+
+
+def quantization_errors(theta: np.ndarray, q: float, sigma: np.ndarray,
+                        rng: np.random.Generator) -> np.ndarray:
+    """A simulated error of quantized encoders reading the angles ``theta``.
+
+    ``q round((theta + c) / q) - (theta + c)`` with a random zero ``c`` per wheel (uniform
+    in ``[0, q)``), plus white noise for any variance of ``sigma`` beyond ``q^2 / 12``.
+    Where a wheel creeps the error stays put for several samples: it is not white.
+
+    Parameters
+    ----------
+    theta : ndarray, shape (..., 4)
+        Angles [rad] (e.g. the fitted ones, per segment and sample).
+    q : float
+        Encoder step [rad].
+    sigma : ndarray, shape (4,)
+        Residual RMS per wheel [rad].
+    rng : numpy.random.Generator
+        Source of the zeros and the noise.
+
+    Returns
+    -------
+    ndarray, shape of ``theta``
+        One draw of the error [rad].
+    """
+    th = theta + rng.uniform(0.0, q, 4)
+    extra = np.sqrt(np.maximum(np.asarray(sigma) ** 2 - q**2 / 12.0, 0.0))
+    return q * np.round(th / q) - th + extra * rng.standard_normal(th.shape)
 
 
 def segment_starts(w: np.ndarray, dt: float, segment_s: float = SEGMENT_S,
@@ -432,7 +493,7 @@ class _Problem:
     def __init__(self, data: IdentData, geometry: RobotParams, base: np.ndarray,
                  fitted: np.ndarray, starts: np.ndarray, seg_len: int, n_sub: int,
                  u0: np.ndarray, phys_scale: np.ndarray, inv_sigma: np.ndarray,
-                 fw: np.ndarray | None = None) -> None:
+                 fw: np.ndarray | None = None, hold: str = "zoh") -> None:
         self.sim = BodySimulator(geometry)
         self.base = base.copy()
         self.fitted = np.flatnonzero(fitted)
@@ -441,6 +502,9 @@ class _Problem:
         self.dt, self.n_sub = data.dt, n_sub
         idx = np.asarray(starts)[:, None] + np.arange(seg_len)[None, :]            # (S, L)
         self.tau = np.transpose(data.tau[idx[:, :-1]], (1, 2, 0))                 # (L-1, 4, S)
+        self.tau_end = (np.transpose(data.tau[idx[:, 1:]], (1, 2, 0)) if hold == "foh"
+                        else None)
+        self.starts = np.asarray(starts)
         self.theta = np.transpose(data.theta[idx], (1, 2, 0))                     # (L, 4, S)
         self.pose = np.transpose(data.pose[idx], (1, 2, 0))                       # (L, 3, S)
         self.fw = None
@@ -519,7 +583,7 @@ class _Problem:
             As :meth:`raw_residuals`.
         """
         states = self.sim.simulate(values[None], u0[:, None, :], self.tau, self.dt,
-                                   self.n_sub, self.fw)
+                                   self.n_sub, self.fw, self.tau_end)
         return self.raw_residuals(states)[0]
 
     def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -554,7 +618,8 @@ class _Problem:
         u0b = np.repeat(u0[:, None, :], nb, axis=1)                       # (3, B, S)
         for c in range(3):
             u0b[c, 1 + self.n_p + c] += hu[c]
-        states = self.sim.simulate(batch, u0b, self.tau, self.dt, self.n_sub, self.fw)
+        states = self.sim.simulate(batch, u0b, self.tau, self.dt, self.n_sub, self.fw,
+                                   self.tau_end)
         raw = self.raw_residuals(states)
         self.last_raw = raw[0]
         e = (raw * self.inv_sigma).reshape(nb, self.S, -1)
@@ -604,12 +669,10 @@ class _Problem:
         """
         jac = self._cache[2].reshape(self.S, self.L, len(CHANNELS), self.n_p)
         theta_fit = np.transpose(self.theta, (2, 0, 1)) - self.last_raw[..., :4]  # (S, L, 4)
-        extra = np.sqrt(np.maximum(sigma[:4] ** 2 - q**2 / 12.0, 0.0))
         out = np.empty((draws, self.n_p))
         for b in range(draws):
-            th = theta_fit + rng.uniform(0.0, q, 4)
             e = np.empty((self.S, self.L, len(CHANNELS)))
-            e[..., :4] = q * np.round(th / q) - th + extra * rng.standard_normal(th.shape)
+            e[..., :4] = quantization_errors(theta_fit, q, sigma[:4], rng)
             e[..., 4:] = sigma[4:] * rng.standard_normal((self.S, self.L, 3))
             out[b] = np.einsum("slcp,slc->p", jac, e * self.inv_sigma)
         return out
@@ -646,9 +709,60 @@ class _Problem:
         self._cache = None
 
 
+def cluster_covariance(r: np.ndarray, jac: np.ndarray, n_seg: int,
+                       bread: np.ndarray) -> np.ndarray:
+    """Cluster-robust sandwich covariance of the fit, the segments as clusters (CR1).
+
+    ``bread (sum_s G_s G_s^T) bread * S / (S - 1)`` with ``G_s = J_s^T r_s`` the score of
+    segment s: valid whatever the correlation and the spread of the residuals within a
+    segment (model error, timing jitter, quantization, integration error), as long as the
+    segments are nearly independent of one another.
+
+    Parameters
+    ----------
+    r : ndarray, shape (S * rows,)
+        Projected weighted residuals, segment by segment.
+    jac : ndarray, shape (S * rows, n_p)
+        Their projected Jacobian.
+    n_seg : int
+        Segments S.
+    bread : ndarray, shape (n_p, n_p)
+        ``(J^T J)^-1``.
+
+    Returns
+    -------
+    ndarray, shape (n_p, n_p)
+        The covariance of the fitted parameters.
+    """
+    scores = np.einsum("sr,srp->sp", r.reshape(n_seg, -1),
+                       jac.reshape(n_seg, -1, jac.shape[1]))
+    meat = scores.T @ scores * n_seg / max(n_seg - 1, 1)
+    return bread @ meat @ bread
+
+
+def robust_quantile(n_seg: int) -> float:
+    """97.5 % quantile of Student's t with ``S - 1`` degrees of freedom (1.96 as S grows).
+
+    The cluster covariance is estimated from S segment scores, so it is itself uncertain;
+    t with S - 1 degrees of freedom accounts for that (docs/design.md §6.6).
+
+    Parameters
+    ----------
+    n_seg : int
+        Segments S.
+
+    Returns
+    -------
+    float
+        The quantile.
+    """
+    return float(student_t.ppf(0.975, max(n_seg - 1, 1)))
+
+
 def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str, float],
                      fitted: Sequence[str], *, segment_s: float = SEGMENT_S,
-                     max_nfev: int = 30, fw: np.ndarray | None = None) -> OEResult:
+                     max_nfev: int = 30, fw: np.ndarray | None = None,
+                     hold: str = "zoh") -> OEResult:
     """Refine ``start`` (all 8 parameters by name) by output error.
 
     See the module docstring.
@@ -669,6 +783,8 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
         Most evaluations of each ``least_squares`` run.
     fw : ndarray, shape (N,), optional
         Estimated yaw-rate disturbance at the samples [rad/s], if any.
+    hold : str
+        How the torques act between samples (:data:`identification.data.INPUT_HOLDS`).
 
     Returns
     -------
@@ -693,7 +809,8 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
     sigma = np.maximum(noise, SIGMA_FLOOR)
     sigma[4:] = np.inf
     prob = _Problem(data, geometry, values0, fit_mask, starts, seg_len, n_sub,
-                    u0=u_sg[starts], phys_scale=phys_scale, inv_sigma=1.0 / sigma, fw=fw)
+                    u0=u_sg[starts], phys_scale=phys_scale, inv_sigma=1.0 / sigma, fw=fw,
+                    hold=hold)
     z = values0[fit_mask]
     sol = None
     moved = np.inf
@@ -733,11 +850,17 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
         scores = prob.quantization_scores(q, sigma, QUANT_DRAWS, np.random.default_rng(0))
         cov_p = jtj_inv @ (scores.T @ scores / QUANT_DRAWS) @ jtj_inv
     values = prob.values(z)
-    cov = np.zeros((len(PARAM_NAMES),) * 2)
+    cov, cov_rob = np.zeros((2, len(PARAM_NAMES), len(PARAM_NAMES)))
     cov[np.ix_(prob.fitted, prob.fitted)] = cov_p
-    half = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    return OEResult(values=values, cov=cov,
+    cov_rob[np.ix_(prob.fitted, prob.fitted)] = cluster_covariance(r, jac, n_seg, jtj_inv)
+    half_nom = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    half_rob = robust_quantile(n_seg) * np.sqrt(np.clip(np.diag(cov_rob), 0.0, None))
+    half = np.maximum(half_nom, half_rob)
+    idx = prob.starts[:, None] + np.arange(seg_len)[None, :]
+    return OEResult(values=values, cov=cov, cov_robust=cov_rob,
                     ci95=np.column_stack([values - half, values + half]),
+                    ci95_nominal=np.column_stack([values - half_nom, values + half_nom]),
+                    residuals=prob.last_raw.copy(), segment_index=idx, hold=hold,
                     fitted=fit_mask, sigma=dict(zip(CHANNELS, map(float, sigma), strict=True)),
                     cost=float(0.5 * r @ r), n_segments=n_seg, segment_samples=seg_len,
                     n_substeps=n_sub, nfev=prob.n_eval, success=bool(sol.success),

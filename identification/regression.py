@@ -111,7 +111,7 @@ def _windows(x: np.ndarray, length: int, count: int, step: int = 1) -> np.ndarra
 
 def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
                     window: int | None = None, fine: int = 8,
-                    fw: np.ndarray | None = None) -> Regressor:
+                    fw: np.ndarray | None = None, hold: str = "zoh") -> Regressor:
     """The body-frame rows of docs/design.md §6 at every sample a full window from the ends.
 
     Consistent filtering: the SG second derivative of the encoder angles is exactly the
@@ -121,7 +121,9 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     (Coulomb friction flips the acceleration at each wheel reversal; torques change every
     step), which a point-wise evaluation would turn into a bias of several per cent:
 
-    * torques: the zero-order hold is integrated exactly against g (g is linear per step);
+    * torques: integrated exactly against g (g is linear per step), held on each step
+      (``hold = "zoh"``) or linear between the samples (``"foh"``, the weights of the
+      sampled smooth terms below);
     * viscous term: ``int g w = -int g' theta``, from the encoder angles (trapezoid);
     * centripetal term ``vphi x u``: trapezoid-exact for linear interpolation of SG speeds;
     * Coulomb terms ``tanh(w_i / w_eps)``: on a grid ``fine`` times finer than the log, with
@@ -132,7 +134,7 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     theta : ndarray, shape (N, 4)
         Cumulative encoder angles [rad].
     tau : ndarray, shape (N, 4)
-        Torques [N m] held on ``[t_k, t_k+1)``.
+        Torques [N m] at the samples.
     dt : float
         Sampling step [s].
     geometry : RobotParams
@@ -147,6 +149,9 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
         (:func:`~identification.derivatives.yaw_drift`): the body then turns at
         ``phidot = vphi + fw``, so the world acceleration of the m column is
         ``udot + phidot S u`` and the Jw column gains ``fw S u`` (``S u = [-u_y, u_x]``).
+    hold : str
+        How the torques act between samples (:data:`identification.data.INPUT_HOLDS`):
+        ``zoh`` held on ``[t_k, t_k+1)``, ``foh`` linear between samples.
 
     Returns
     -------
@@ -180,7 +185,10 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     cen = _windows((u[:, 2] + fw_s)[:, None] * su, window, count) @ w_smooth   # (count, 2)
     cen_w = _windows(fw_s[:, None] * su, window, count) @ w_smooth
     visc = _windows(theta, window, count) @ w_theta                  # (count, 4): int g w
-    tq = _windows(tau, window - 1, count) @ w_zoh                    # (count, 4): int g tau
+    if hold == "foh":                                                # int g tau
+        tq = _windows(tau, window, count) @ w_smooth                 # (count, 4)
+    else:
+        tq = _windows(tau, window - 1, count) @ w_zoh
     frac = np.arange(fine) / fine
     wf = (kin.w[:-1, None, :] + (kin.w[1:] - kin.w[:-1])[:, None, :] * frac[None, :, None])
     wf = np.concatenate([wf.reshape(-1, 4), kin.w[-1:]])

@@ -78,7 +78,7 @@ class ValidationResult:
 
 
 def free_run(params: RobotParams, data: IdentData, start: int,
-             n_sub: int | None = None, fw: np.ndarray | None = None
+             n_sub: int | None = None, fw: np.ndarray | None = None, hold: str = "zoh"
              ) -> tuple[np.ndarray, np.ndarray]:
     """Simulate ``params`` with the torques of ``data`` from sample ``start`` on.
 
@@ -97,6 +97,8 @@ def free_run(params: RobotParams, data: IdentData, start: int,
     fw : ndarray, shape (N,), optional
         Estimated yaw-rate disturbance at the samples of ``data``, if any (the translation
         disturbance is unknown, so a disturbed pose drifts away from the free run).
+    hold : str
+        How the torques act between samples (:data:`identification.data.INPUT_HOLDS`).
 
     Returns
     -------
@@ -115,8 +117,9 @@ def free_run(params: RobotParams, data: IdentData, start: int,
     fw_steps = None
     if fw is not None:
         fw_steps = (0.5 * (fw[start:-1] + fw[start + 1:]))[:, None]
+    tau_end = data.tau[start + 1:, :, None] if hold == "foh" else None
     states = sim.simulate(values[None], u0[:, None, None], data.tau[start:-1, :, None],
-                          data.dt, n_sub, fw_steps)[:, :, 0, 0]           # (N, 9)
+                          data.dt, n_sub, fw_steps, tau_end)[:, :, 0, 0]  # (N, 9)
     w_sim = states[:, 0:3] @ sim.dynamics.f0_r.T
     phi0 = pose_s[start, 2]
     c, s = np.cos(phi0), np.sin(phi0)
@@ -129,8 +132,8 @@ def free_run(params: RobotParams, data: IdentData, start: int,
 
 
 def validate(params: RobotParams, data: IdentData, description: str,
-             fw: np.ndarray | None = None) -> ValidationResult:
-    """Free-run fit of ``params`` on ``data`` (module docstring); fw as for free_run.
+             fw: np.ndarray | None = None, hold: str = "zoh") -> ValidationResult:
+    """Free-run fit of ``params`` on ``data`` (module docstring); fw, hold as for free_run.
 
     The run starts half an SG window into ``data``.
 
@@ -144,6 +147,8 @@ def validate(params: RobotParams, data: IdentData, description: str,
         Which data it is (held-out tail or second log).
     fw : ndarray, shape (N,), optional
         As for :func:`free_run`.
+    hold : str
+        As for :func:`free_run`.
 
     Returns
     -------
@@ -151,7 +156,7 @@ def validate(params: RobotParams, data: IdentData, description: str,
         The channels and their NRMSE fit.
     """
     start = sg_window(data.dt) // 2
-    simulated, measured = free_run(params, data, start, fw=fw)
+    simulated, measured = free_run(params, data, start, fw=fw, hold=hold)
     fits = {name: nrmse(measured[:, i], simulated[:, i]) for i, name in enumerate(CHANNELS)}
     return ValidationResult(description=description, time=data.time[start:],
                             measured=measured, simulated=simulated, nrmse=fits)

@@ -16,7 +16,7 @@ velocity disturbance ``f = [fx, fy, fw]`` (eq. 23-24) enters the pose only,
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Literal
 
@@ -660,3 +660,50 @@ def simulate(
             raise RuntimeError(f"reference integration failed at t={times[k]}: {sol.message}")
         states[k + 1] = sol.y[:, -1]
     return states
+
+
+def simulate_continuous(
+    p: RobotParams,
+    times: np.ndarray,
+    torque: Callable[[float], np.ndarray],
+    state0: np.ndarray,
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+) -> np.ndarray:
+    """Integrate the plant, without disturbance, under a torque that varies continuously.
+
+    Unlike :func:`simulate` the torque is not held between the samples: a logged motor
+    torque that follows a smooth command is such a signal (docs/design.md §6.1, ``foh``).
+    One DOP853 run over the whole span, the states taken at ``times``.
+
+    Parameters
+    ----------
+    p : RobotParams
+        The robot.
+    times : ndarray, shape (N,)
+        Sample instants [s], increasing.
+    torque : callable
+        ``torque(t)`` -> ndarray, shape (4,): wheel torques [N m] at time t [s].
+    state0 : ndarray, shape (10,)
+        State at ``times[0]``.
+    rtol, atol : float
+        Relative and absolute tolerances of ``scipy.integrate.solve_ivp``.
+
+    Returns
+    -------
+    ndarray, shape (N, 10)
+        The states at ``times``.
+
+    Raises
+    ------
+    RuntimeError
+        If the integration fails.
+    """
+    times = np.asarray(times, dtype=float)
+    no_disturbance = np.zeros(3)
+    sol = solve_ivp(lambda t, s: state_derivative(s, torque(t), no_disturbance, p),
+                    (times[0], times[-1]), np.asarray(state0, dtype=float), method="DOP853",
+                    t_eval=times, rtol=rtol, atol=atol)
+    if not sol.success:
+        raise RuntimeError(f"reference integration failed: {sol.message}")
+    return sol.y.T

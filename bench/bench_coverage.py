@@ -1,0 +1,175 @@
+"""Coverage of the 95 % intervals of ``mwmr identify`` over noise seeds (docs/design.md §6.6).
+
+Run by hand: ``python bench/bench_coverage.py [--seeds 40] [--jobs 2] [--cases ...]``.
+For each case and seed a 60 s, 100 Hz excitation log (``scenarios/excitation.toml``) with
+1 mm / 0.002 rad pose noise and 4096-count encoders is identified; printed per case and
+parameter: how often ``ci95`` and ``ci95_nominal`` contain the truth, the mean relative
+error, and how often the residual analysis found the model adequate. Targets: ``fmu``
+85-100 % per parameter; the mild mismatches ``continuous-zoh`` and ``jitter`` >= 80 % per
+parameter, or the verdict flags the model inadequate.
+
+Cases:
+
+* ``fmu``: the real FMU co-simulated by the master (robot TRUE, held torques, fitted with
+  ``zoh``); per seed the sensor seed and a small random start velocity (|v| <= 2 cm/s,
+  so the encoder quantization falls differently; it is a nuisance the fit eliminates);
+* ``continuous-zoh`` / ``continuous-foh``: an independent simulator,
+  :func:`plant_fmu.reference.simulate_continuous` (DOP853 on the reference equations),
+  of robot OTHER driven by the excitation as a continuous torque (a cubic spline through
+  its 1 ms samples), logged at 100 Hz and fitted with ``zoh`` (a mild mismatch) or
+  ``foh``; per seed the pose noise and a random encoder zero;
+* ``jitter``: robot OTHER with held torques whose sampling instants jitter: row k is
+  measured, and its torque applied, at ``t_k + d_k`` with ``d_k`` uniform in +-2 ms, but
+  logged at ``t_k`` (:func:`plant_fmu.reference.simulate` at the true instants); fitted
+  with ``zoh``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from identification.data import IdentData, load_log
+from identification.identify import identify_data
+from identification.regression import PARAM_NAMES, default_values
+from plant_fmu.reference import RobotParams, simulate, simulate_continuous
+from scenarios import SCENARIO_DIR, load_scenario
+
+TRUE = RobotParams(m=23.0, Jz=1.9, Jw=0.004, D_theta=0.03, fc=(0.08, 0.13, 0.10, 0.12))
+OTHER = RobotParams(m=31.0, Jz=2.6, Jw=0.006, D_theta=0.045, fc=(0.11, 0.09, 0.14, 0.10))
+POSE_NOISE = np.array([1e-3, 1e-3, 2e-3])
+COUNTS = 4096
+STEP = 0.01
+JITTER = 2e-3
+CASES = ("fmu", "continuous-zoh", "continuous-foh", "jitter")
+
+
+def excitation(t: np.ndarray) -> np.ndarray:
+    """The torques of scenarios/excitation.toml at ``t`` (N, 4) [N m]."""
+    exc = load_scenario(SCENARIO_DIR / "excitation.toml").excitation
+    return np.column_stack([exc.tau1(t), exc.tau2(t), exc.tau3(t), exc.tau4(t)])
+
+
+def sensed(times: np.ndarray, tau: np.ndarray, states: np.ndarray, seed: int,
+           label: str) -> IdentData:
+    """The log a 4096-count encoder (random zero) and a noisy pose sensor give."""
+    rng = np.random.default_rng(seed)
+    q = 2 * np.pi / COUNTS
+    zero = rng.uniform(0.0, q, 4)
+    theta = np.round((states[:, 6:10] + zero) / q) * q - zero
+    pose = states[:, 0:3] + rng.standard_normal((len(times), 3)) * POSE_NOISE
+    return IdentData(times, tau, theta, pose, STEP, label)
+
+
+def fmu_data(seed: int, seconds: float) -> IdentData:
+    from mwmr.master import run_scenario
+
+    rng = np.random.default_rng(1000 + seed)
+    vx0, vy0 = rng.uniform(-0.02, 0.02, 2)
+    overrides = [f"plant.{k}={v}" for k, v in TRUE.values().items() if k in PARAM_NAMES]
+    overrides += [f"simulation.duration={seconds}", f"simulation.seed={seed}",
+                  f"plant.vx0={vx0}", f"plant.vy0={vy0}",
+                  f"sensors.pose_noise={POSE_NOISE.tolist()}",
+                  f"sensors.encoder_counts={COUNTS}"]
+    scenario = load_scenario(SCENARIO_DIR / "excitation.toml", overrides)
+    import tempfile
+    from pathlib import Path
+    with tempfile.TemporaryDirectory() as tmp:
+        run_scenario(scenario, "open-loop", Path(tmp), progress=False)
+        return load_log(Path(tmp) / "log.csv")
+
+
+_CONTINUOUS: dict[float, tuple] = {}
+
+
+def continuous_states(seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Times, sampled torques and states of the continuous-torque run (computed once)."""
+    if seconds not in _CONTINUOUS:
+        fine = np.arange(0.0, seconds + 1.5e-3, 1e-3)
+        torque = CubicSpline(fine, excitation(fine))
+        times = np.arange(int(round(seconds / STEP))) * STEP
+        _CONTINUOUS[seconds] = (times, torque(times),
+                                simulate_continuous(OTHER, times, torque, np.zeros(10)))
+    return _CONTINUOUS[seconds]
+
+
+def jitter_data(seed: int, seconds: float) -> IdentData:
+    rng = np.random.default_rng(2000 + seed)
+    times = np.arange(int(round(seconds / STEP))) * STEP
+    tau = excitation(times)
+    actual = times + rng.uniform(-JITTER, JITTER, len(times))
+    actual[0] = 0.0
+    states = simulate(OTHER, actual, tau[:-1], np.zeros((len(times) - 1, 3)), np.zeros(10),
+                      rtol=1e-10, atol=1e-12)
+    return sensed(times, tau, states, seed, f"jitter seed {seed}")
+
+
+def one(case: str, seed: int, seconds: float) -> dict:
+    """Identify one log; inside/outside per parameter, errors, verdict, wall time."""
+    t0 = time.perf_counter()
+    if case == "fmu":
+        data, robot, hold = fmu_data(seed, seconds), TRUE, "zoh"
+    elif case == "jitter":
+        data, robot, hold = jitter_data(seed, seconds), OTHER, "zoh"
+    else:
+        data = sensed(*continuous_states(seconds), seed, f"{case} seed {seed}")
+        robot, hold = OTHER, case.split("-")[1]
+    result = identify_data(data, input_hold=hold)
+    truth = dict(zip(PARAM_NAMES, default_values(robot), strict=True))
+    row = {"case": case, "seed": seed, "adequate": result.diagnostics.adequate,
+           "wall_s": time.perf_counter() - t0}
+    for name, p in result.parameters.items():
+        row[name] = (p.ci95[0] <= truth[name] <= p.ci95[1],
+                     p.ci95_nominal[0] <= truth[name] <= p.ci95_nominal[1],
+                     p.value / truth[name] - 1.0)
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=40)
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--jobs", type=int, default=1, help="processes (default 1)")
+    ap.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
+    ap.add_argument("--foh-seeds", type=int, default=10,
+                    help="seeds of continuous-foh (not a coverage target)")
+    args = ap.parse_args(argv)
+    work = [(c, s, args.seconds) for c in args.cases
+            for s in range(args.foh_seeds if c == "continuous-foh" else args.seeds)]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(args.jobs) as pool:
+        rows = list(pool.map(one, *zip(*work, strict=True)))
+    print(f"{len(rows)} identifications in {time.perf_counter() - t0:.0f} s "
+          f"({args.jobs} process(es)); coverage = share of seeds whose interval contains "
+          "the truth")
+    ok = True
+    for case in args.cases:
+        sel = [r for r in rows if r["case"] == case]
+        adequate = np.mean([r["adequate"] for r in sel])
+        print(f"\n{case}: {len(sel)} seeds, model adequate in {100 * adequate:.0f} %, median "
+              f"wall {np.median([r['wall_s'] for r in sel]):.1f} s")
+        print(f"  {'param':<8} {'ci95 %':>7} {'nominal %':>10} {'ci95 if adequate %':>19} "
+              f"{'mean err %':>11} {'sd err %':>9}")
+        passed = [r for r in sel if r["adequate"]]
+        for name in PARAM_NAMES:
+            inside = 100 * np.mean([r[name][0] for r in sel])
+            nominal = 100 * np.mean([r[name][1] for r in sel])
+            # the target for a mismatch: covered, or flagged by the verdict
+            unflagged = 100 * np.mean([r[name][0] for r in passed]) if passed else np.nan
+            err = 100 * np.array([r[name][2] for r in sel])
+            print(f"  {name:<8} {inside:>7.0f} {nominal:>10.0f} {unflagged:>19.0f} "
+                  f"{err.mean():>+11.4f} {err.std():>9.4f}")
+            if case == "fmu":
+                ok &= 85.0 <= inside <= 100.0
+            elif case in ("continuous-zoh", "jitter"):
+                ok &= inside >= 80.0 or not passed or unflagged >= 80.0
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
