@@ -184,7 +184,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
         columns[theirs] = ours
     result = identify(Path(args.log), columns=columns or None, fix=fix or None,
                       validation_log=Path(args.validation) if args.validation else None,
-                      time_unit=args.time_unit, angle_unit=args.angle_unit)
+                      time_unit=args.time_unit, angle_unit=args.angle_unit,
+                      input_hold=args.input_hold)
     write_results(result, out)
     print(format_table(result))
     print(f"wrote {out} and {out.with_suffix('.toml')}")
@@ -302,6 +303,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="unit of the log's time column: s (default), ms, us")
     p.add_argument("--angle-unit", default="rad", metavar="UNIT",
                    help="unit of theta1..theta4 and phi: rad (default), deg")
+    p.add_argument("--input-hold", default="zoh", choices=("zoh", "foh"),
+                   help="how the logged torques act between samples: zoh held (default, "
+                   "the co-simulation's and most drives'), foh linear (samples of a "
+                   "continuous torque)")
     p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser("estimators", help="SMO vs ESO vs EKF study on a scenario")

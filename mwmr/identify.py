@@ -1,4 +1,5 @@
-"""The files of ``mwmr identify``: the JSON report, the parameter TOML and the validation plot."""
+"""The files of ``mwmr identify``: the JSON report, the parameter TOML, the validation and
+the residual plots."""
 
 from __future__ import annotations
 
@@ -10,10 +11,11 @@ from plant_fmu.files import write_json_atomic, write_text_atomic
 
 
 def write_results(result: IdentResult, out_json: str | Path) -> None:
-    """Write ``out_json``, the parameter TOML and the validation plot, each atomically.
+    """Write ``out_json``, the parameter TOML and the plots, each atomically.
 
     The JSON is that of docs/design.md §5a; the TOML goes beside it (same stem, ``.toml``)
-    and so does the plot (``<stem>_validation.png``, only with validation data).
+    and so do the plots: ``<stem>_validation.png`` (only with validation data) and
+    ``resid.png``, the residual analysis (only with the output-error stage).
 
     Parameters
     ----------
@@ -27,5 +29,10 @@ def write_results(result: IdentResult, out_json: str | Path) -> None:
     if result.validation is not None:
         plot = out_json.with_name(f"{out_json.stem}_validation.png")
         plots.save(plots.validation(result.validation), plot, dpi=100)
+    resid = None
+    if result.diagnostics is not None:
+        resid = out_json.with_name("resid.png")
+        plots.save(plots.residuals(result.diagnostics), resid, dpi=90)
     write_text_atomic(out_json.with_suffix(".toml"), parameter_toml(result))
-    write_json_atomic(out_json, result_json(result, plot.name if plot else None))
+    write_json_atomic(out_json, result_json(result, plot.name if plot else None,
+                                            resid.name if resid else None))

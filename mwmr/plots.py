@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+from identification.residuals import INPUTS, ResidualAnalysis
 from identification.validate import CHANNEL_UNITS, CHANNELS, ValidationResult
 from plant_fmu.files import write_atomic
 
@@ -332,5 +333,56 @@ def validation(result: ValidationResult) -> Figure:
     axes[0].legend(loc="upper left", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"Validation (free run): {result.description}", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def residuals(diag: ResidualAnalysis) -> Figure:
+    """Identification: residual analysis, one row per output (MATLAB ``resid`` style).
+
+    Left: autocorrelation of the output-error residual at lags 0..25; right: its
+    cross-correlation with tau1..tau4 at lags -25..25 (positive: the input leads). Grey:
+    the 99 % band of white residuals; dashed red: the limit of the verdict (docs/design.md
+    §6.8).
+
+    Parameters
+    ----------
+    diag : ResidualAnalysis
+        The analysis of :func:`identification.residuals.analyse`.
+
+    Returns
+    -------
+    Figure
+    """
+    names = list(diag.whiteness_p)
+    fig = Figure(figsize=(11, 2.0 * len(names)))
+    axes = fig.subplots(len(names), 2, sharex="col")
+    lags = diag.lags
+    auto_lags = lags[lags >= 0]
+    for c, name in enumerate(names):
+        left, right = axes[c]
+        left.axhspan(-diag.band, diag.band, color="0.85")
+        left.vlines(auto_lags, 0.0, diag.autocorrelation[c], color="k", lw=1.2)
+        left.axhline(0.0, color="k", lw=0.5)
+        verdict = "" if diag.judged[name] else " (below resolution, not judged)"
+        left.set_title(f"{name}: whiteness p = {diag.whiteness_p[name]:.2g}, fit "
+                       f"{diag.fit_percent[name]:.3f} %{verdict}", fontsize=8, loc="left")
+        left.set_ylabel(f"{name}\nautocorr.", fontsize=8)
+        right.axhspan(-diag.band, diag.band, color="0.85")
+        for i, inp in enumerate(INPUTS):
+            right.plot(lags, diag.cross_correlation[c, i], lw=1.0, label=inp)
+        for sign in (-1.0, 1.0):
+            right.axhline(sign * diag.cross_limit[name], color="r", ls="--", lw=0.8)
+        right.set_title(f"max |r| = {diag.cross_correlation_max[name]:.3f} (limit "
+                        f"{diag.cross_limit[name]:.3f})", fontsize=8, loc="left")
+        for ax in (left, right):
+            ax.grid(True, alpha=0.3)
+            ax.tick_params(labelsize=7)
+    axes[0, 1].legend(loc="upper right", fontsize=7, ncol=4)
+    axes[-1, 0].set_xlabel("lag [samples]")
+    axes[-1, 1].set_xlabel("lag [samples] (input leads for > 0)")
+    verdict = "model adequate" if diag.adequate else "model NOT adequate"
+    fig.suptitle(f"Residual analysis of the output-error fit ({diag.samples} samples): "
+                 f"{verdict}", fontsize=10)
     fig.tight_layout()
     return fig

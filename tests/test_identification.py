@@ -21,7 +21,7 @@ import pytest
 
 from identification.data import IdentificationError, from_frame, load_log
 from identification.derivatives import acceleration_kernel, sg, sg_window, wheel_kinematics
-from identification.identify import format_table, identify
+from identification.identify import format_table, identify, identify_data
 from identification.output_error import BodySimulator
 from identification.regression import PARAM_NAMES, build_regressor, default_values
 from identification.validate import nrmse
@@ -400,7 +400,14 @@ def test_json_matches_schema_and_toml_loads(noisy_result, tmp_path):
     out = tmp_path / "res" / "params.json"
     write_results(noisy_result, out)
     doc = json.loads(out.read_text())
-    assert set(doc) == {"parameters", "validation"}
+    assert set(doc) == {"parameters", "validation", "diagnostics"}
+    diag = doc["diagnostics"]
+    assert diag["model_adequate"] is True and diag["findings"] == []
+    for name, entry in diag["outputs"].items():
+        assert entry["whiteness_p"] >= diag["whiteness_p_limit"], name
+        assert 0.0 <= entry["cross_correlation_max"] <= entry["cross_correlation_limit"]
+        assert 90.0 < entry["fit_percent"] <= 100.0, name
+    assert (out.parent / diag["plot"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert set(doc["parameters"]) == set(PARAM_NAMES)
     for name, entry in doc["parameters"].items():
         assert isinstance(entry["value"], float), name
@@ -410,6 +417,8 @@ def test_json_matches_schema_and_toml_loads(noisy_result, tmp_path):
         # the file holds the fit's own interval, and (identifiable) it contains the truth
         assert (entry["value"], lo, hi) == (noisy_result.parameters[name].value,
                                             *noisy_result.parameters[name].ci95), name
+        nlo, nhi = entry["ci95_nominal"]
+        assert lo <= nlo <= nhi <= hi, name           # the reported one is never narrower
         assert (not entry["identifiable"]) or lo <= truth(name) <= hi, (name, lo, hi)
         assert "reason" in entry
     val = doc["validation"]
@@ -509,3 +518,133 @@ def test_wrong_units_are_refused_and_can_be_declared(noisy_log, tmp_path, capsys
         assert log.dt == pytest.approx(si.dt, rel=1e-11)
     with pytest.raises(IdentificationError, match="--angle-unit 'grad': expected one of rad"):
         load_log(path, angle_unit="grad")
+
+
+# --------------------------------------------------------------------------- input hold,
+# residual analysis, robust intervals (docs/design.md §6.6, §6.8)
+
+OTHER = RobotParams(m=31.0, Jz=2.6, Jw=0.006, D_theta=0.045, fc=(0.11, 0.09, 0.14, 0.10))
+"""A robot no other test uses."""
+
+
+@pytest.fixture(scope="module")
+def continuous_log():
+    """20 s of the excitation as a continuous torque (a cubic spline through its 1 ms
+    samples) on OTHER, integrated by DOP853 (an independent simulator), logged at 100 Hz
+    with 4096-count encoders and 1 mm / 0.002 rad pose noise."""
+    from scipy.interpolate import CubicSpline
+
+    from identification.data import IdentData
+    from plant_fmu.reference import simulate_continuous
+
+    fine = np.arange(0.0, 20.0015, 1e-3)
+    torque = CubicSpline(fine, excitation_torques(fine))
+    times = np.arange(2000) * 0.01
+    states = simulate_continuous(OTHER, times, torque, np.zeros(10))
+    frame = make_log(times, torque(times), states, OTHER, pose_noise=(1e-3, 1e-3, 2e-3),
+                     encoder_counts=4096, seed=7)
+    data = from_frame(frame, "continuous")
+    return IdentData(data.time, data.tau, data.theta, data.pose, data.dt, "continuous")
+
+
+def test_foh_simulation_and_regression_are_exact_for_linear_torques():
+    """With torques linear between samples the foh model is the plant: the simulator
+    follows an independent integration (at the RK4 accuracy of the held case, see
+    test_body_simulator_matches_reference) and the regression rows hold; zoh does not."""
+    from scipy.interpolate import make_interp_spline
+
+    from plant_fmu.reference import simulate_continuous
+
+    step = 0.01
+    times = np.arange(250) * step
+    tau = excitation_torques(times)
+    states = simulate_continuous(TRUE, times, make_interp_spline(times, tau, k=1),
+                                 np.zeros(10))
+    sim = BodySimulator(TRUE)
+    err = {}
+    for hold, end in (("zoh", None), ("foh", tau[1:, :, None])):
+        out = sim.simulate(default_values(TRUE)[None], np.zeros((3, 1, 1)),
+                           tau[:-1, :, None], step, 40, tau_end=end)[:, :, 0, 0]
+        theta = out[:, 3:6] @ (wheel_matrix(0.0, TRUE.a) / TRUE.r).T
+        err[hold] = np.abs(theta - states[:, 6:10]).max()
+    assert err["foh"] < 1e-4 and err["zoh"] > 30 * err["foh"], err
+    rel = {}
+    for hold in ("zoh", "foh"):
+        reg = build_regressor(states[:, 6:10], tau, step, TRUE, hold=hold)
+        rel[hold] = np.sqrt(np.mean((reg.A @ default_values(TRUE) - reg.b) ** 2)
+                            / np.mean(reg.b**2))
+    assert rel["foh"] < 0.01 and rel["zoh"] > 2 * rel["foh"], rel     # 0.41 % vs 1.14 %
+
+
+def test_continuous_torques_foh_fits_zoh_is_flagged(continuous_log):
+    """Continuous torques: with foh every estimate is within 0.5 % and the residuals are
+    white; with zoh (a half-step delay of the torque) the residual analysis says the model
+    does not fit, and the robust intervals widen past the nominal ones.
+
+    foh is not exact for a smooth torque: linear interpolation misses its curvature between
+    samples (about tau'' dt^2 / 12). At 4096 counts the residual analysis sees that error
+    as a small cross-correlation with the inputs (|r| ~ 0.06 against a limit of ~0.055 on
+    this log, 0.4 with zoh), so the verdict on foh is not asserted; see the README."""
+    truth_other = dict(zip(PARAM_NAMES, default_values(OTHER), strict=True))
+    foh = identify_data(continuous_log, input_hold="foh")
+    for name, p in foh.parameters.items():
+        assert p.value == pytest.approx(truth_other[name], rel=0.005), name
+    assert all(p >= foh.diagnostics.p_limit for p in foh.diagnostics.whiteness_p.values())
+    zoh = identify_data(continuous_log, input_hold="zoh")
+    assert not zoh.diagnostics.adequate
+    assert any("not white" in f for f in zoh.diagnostics.findings)
+    for c in ("theta1", "theta2", "theta3", "theta4"):
+        assert (zoh.diagnostics.cross_correlation_max[c]
+                > 3 * foh.diagnostics.cross_correlation_max[c]), c
+    jz = zoh.parameters["Jz"]
+    assert (jz.ci95[1] - jz.ci95[0]) > 2 * (jz.ci95_nominal[1] - jz.ci95_nominal[0])
+    assert "NO:" in format_table(zoh)
+
+
+def test_residual_verdict_on_white_and_on_structured_residuals():
+    """White residuals independent of the inputs pass; a residual that is a filtered input
+    fails both tests (whiteness and cross-correlation)."""
+    from identification.residuals import analyse
+
+    rng = np.random.default_rng(1)
+    s, n = 10, 200
+    u = np.cumsum(rng.standard_normal((s, n, 4)), axis=1)         # smooth inputs
+    measured = np.cumsum(rng.standard_normal((s, n, 7)), axis=1)
+    white = 1e-3 * rng.standard_normal((s, n, 7))
+    ok = analyse(white, u, measured)
+    assert ok.adequate and min(ok.whiteness_p.values()) > ok.p_limit
+    structured = white.copy()
+    structured[..., 0] += 1e-4 * (u[..., 0] - u[..., 0].mean(axis=1, keepdims=True))
+    bad = analyse(structured, u, measured)
+    assert not bad.adequate
+    assert bad.whiteness_p["theta1"] < 1e-6
+    assert bad.cross_correlation_max["theta1"] > bad.cross_limit["theta1"]
+    assert any(f.startswith("theta1") for f in bad.findings)
+    assert all(not f.startswith("theta2") for f in bad.findings)
+
+
+def test_cluster_intervals_cover_under_correlated_residuals():
+    """The sandwich over segments covers ~95 % when the residuals within a segment are
+    strongly correlated (where the nominal interval covers far less); 300 linear fits."""
+    from identification.output_error import cluster_covariance, robust_quantile
+
+    rng = np.random.default_rng(2)
+    s, n, beta = 24, 60, np.array([1.0, -0.5])
+    t = np.linspace(0.0, 1.0, n)
+    inside = {"robust": 0, "nominal": 0}
+    reps = 300
+    for _ in range(reps):
+        x = np.stack([np.ones((s, n)), np.sin(6 * t)[None] + rng.standard_normal((s, n))],
+                     axis=-1).reshape(-1, 2)
+        common = rng.standard_normal((s, 1))              # shared within a segment
+        e = (common + 0.3 * rng.standard_normal((s, n))).reshape(-1)
+        y = x @ beta + e
+        bread = np.linalg.inv(x.T @ x)
+        b = bread @ x.T @ y
+        r = y - x @ b
+        half_rob = robust_quantile(s) * np.sqrt(np.diag(cluster_covariance(r, x, s, bread)))
+        half_nom = 1.96 * np.sqrt(np.diag(bread) * (r @ r) / (len(y) - 2))
+        inside["robust"] += abs(b[0] - beta[0]) <= half_rob[0]
+        inside["nominal"] += abs(b[0] - beta[0]) <= half_nom[0]
+    assert 0.90 <= inside["robust"] / reps <= 0.99, inside
+    assert inside["nominal"] / reps < 0.6, inside
