@@ -51,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
+from identification.bag import DEFAULT_LAYOUT, TopicMap, load_bag
 from identification.data import (
     MIN_SAMPLES,
     IdentData,
@@ -190,13 +191,14 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
              validation_log: str | Path | None = None, holdout: float = 0.25,
              geometry: RobotParams | None = None, refine: bool = True,
              time_unit: str = "s", angle_unit: str = "rad",
-             input_hold: str = "zoh") -> IdentResult:
-    """Identify ``m, Jz, Jw, D_theta, fc1..fc4`` from the CSV log at ``log_path``.
+             input_hold: str = "zoh", topics: TopicMap | None = None) -> IdentResult:
+    """Identify ``m, Jz, Jw, D_theta, fc1..fc4`` from the log at ``log_path``.
 
     Parameters
     ----------
     log_path : str or Path
-        The identification log.
+        The identification log: a CSV file, or a ROS 2 bag folder
+        (:func:`identification.bag.load_bag`).
     columns : mapping of str to str, optional
         ``{their name: our name}`` for logs written elsewhere (also applied to the
         validation log).
@@ -217,6 +219,9 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
     input_hold : str
         ``zoh`` (torques held between samples) or ``foh`` (samples of a continuous
         torque, linear between them); see docs/design.md §6.1.
+    topics : TopicMap, optional
+        Where a bag keeps the wheels and the pose (default: the layout of
+        ``mwmr run --bag``); also used for a validation bag.
 
     Returns
     -------
@@ -228,9 +233,13 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
     IdentificationError
         For unusable logs or arguments (including units that look wrong).
     """
-    units = {"time_unit": time_unit, "angle_unit": angle_unit}
-    data = load_log(log_path, columns, **units)
-    val = load_log(validation_log, columns, **units) if validation_log is not None else None
+    def load(path: str | Path) -> IdentData:
+        if Path(path).is_dir():
+            return load_bag(path, topics or DEFAULT_LAYOUT)
+        return load_log(path, columns, time_unit=time_unit, angle_unit=angle_unit)
+
+    data = load(log_path)
+    val = load(validation_log) if validation_log is not None else None
     return identify_data(data, fix=fix, validation=val, holdout=holdout, geometry=geometry,
                          refine=refine, input_hold=input_hold)
 

@@ -1,7 +1,8 @@
 """Output-error refinement of the linear estimate (docs/design.md §6).
 
 The plant (docs/design.md §2, the equations of ``plant_fmu/reference.py``) is simulated
-with the logged zero-order-hold torques and ``theta = [m, Jz, Jw, D_theta, fc1..fc4]`` is
+with the logged torques (held on each step, or linear between samples with the ``foh``
+input hold, docs/design.md §6.1) and ``theta = [m, Jz, Jw, D_theta, fc1..fc4]`` is
 fitted with ``scipy.optimize.least_squares`` (bounds ``theta >= 0``, started from the
 linear estimate) to the measured encoder angles and pose.
 
@@ -46,7 +47,11 @@ encoders, step detected from the data), the error is not white noise but a fixed
 of the angle and the unknown encoder zero; the covariance is then that of the linearized
 estimate ``(J^T J)^-1 J^T e`` over simulated errors e: the fitted angles quantized with a
 random encoder zero per draw (QUANT_DRAWS draws), plus white noise for the pose
-(docs/design.md §6.6).
+(docs/design.md §6.6). That is the nominal interval (``ci95_nominal``); the reported one
+(``ci95``) is per parameter the wider of it and the cluster-robust interval over the
+segments (:func:`cluster_covariance`, Student's t with S - 1 degrees of freedom), which
+holds when the residuals are correlated within a segment (a mild model error, timing
+jitter, the integration error left on a noise-free log).
 """
 
 from __future__ import annotations

@@ -94,9 +94,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = _scenario(args)
     out = Path(args.out)
+    if args.bag and Path(args.bag).exists():
+        raise BadInput(f"--bag {args.bag}: exists; a bag is written into a new folder")
     result = run_scenario(scenario, args.controller, out, params=_params(args, scenario),
                           progress=not args.quiet, figures=not args.no_plots,
                           max_qp_failures=args.max_qp_failures)
+    if args.bag:
+        from mwmr.bag import write_bag
+
+        print(f"wrote the log as a ROS 2 bag (MCAP): {write_bag(result.log, args.bag)}")
     m = result.metrics
     figures = [out / name for name in RUN_FIGURES if (out / name).exists()]
     print(f"{args.controller} on {scenario.source}: {m['steps']} steps, "
@@ -182,10 +188,17 @@ def cmd_identify(args: argparse.Namespace) -> int:
         if not sep:
             raise BadInput(f"--column {item!r}: expected THEIR_NAME=OUR_NAME, e.g. t=time")
         columns[theirs] = ours
+    topics = None
+    if args.topics:
+        from identification.bag import load_topic_map
+
+        if not Path(args.log).is_dir():
+            raise BadInput(f"--topics: {args.log} is not a ROS 2 bag folder")
+        topics = load_topic_map(args.topics)
     result = identify(Path(args.log), columns=columns or None, fix=fix or None,
                       validation_log=Path(args.validation) if args.validation else None,
                       time_unit=args.time_unit, angle_unit=args.angle_unit,
-                      input_hold=args.input_hold)
+                      input_hold=args.input_hold, topics=topics)
     write_results(result, out)
     print(format_table(result))
     print(f"wrote {out} and {out.with_suffix('.toml')}")
@@ -248,6 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", help="parameter TOML for the controller's model "
                    "(e.g. from mwmr identify)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--bag", metavar="DIR", help="also write the log as a ROS 2 bag (MCAP) "
+                   "into the new folder DIR")
     p.add_argument("--max-qp-failures", type=int, metavar="N",
                    help="fail the run (exit 1) after more than N failed MPC solves (default: "
                    "only when every solve fails)")
@@ -291,7 +306,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_pareto)
 
     p = sub.add_parser("identify", help="fit m, Jz, Jw, D_theta, fc1..fc4 from a log")
-    p.add_argument("log", help="CSV log with time tau1..tau4 theta1..theta4 x y phi")
+    p.add_argument("log", help="CSV log with time tau1..tau4 theta1..theta4 x y phi, or a "
+                   "ROS 2 bag folder (MCAP or sqlite3)")
+    p.add_argument("--topics", metavar="MAP.toml", help="where a bag keeps wheels and pose "
+                   "(default: the layout of mwmr run --bag)")
     p.add_argument("--out", required=True, help="result JSON (a parameter TOML is written "
                    "beside it)")
     p.add_argument("--fix", action="append", metavar="NAME=VALUE",

@@ -242,6 +242,9 @@ def test_noise_free_log_within_0_001_percent(clean_result):
     for name, p in clean_result.parameters.items():
         assert p.identifiable, (name, p.reason)
         assert p.value == pytest.approx(truth(name), rel=1e-5), name
+        # intervals from the residuals that remain (integration error), not zero width,
+        # and wide enough for the truth (the nominal white-noise ones miss it for 6 of 8)
+        assert p.ci95[0] < truth(name) < p.ci95[1], (name, p.ci95)
     assert clean_result.output_error is not None and clean_result.output_error.success
     assert all(v > 99.0 for v in clean_result.validation.nrmse.values())
     assert clean_result.notes == []
@@ -648,3 +651,101 @@ def test_cluster_intervals_cover_under_correlated_residuals():
         inside["nominal"] += abs(b[0] - beta[0]) <= half_nom[0]
     assert 0.90 <= inside["robust"] / reps <= 0.99, inside
     assert inside["nominal"] / reps < 0.6, inside
+
+
+def test_bad_input_hold_is_refused(tmp_path, capsys):
+    path = write_log(small_frame(), tmp_path / "h.csv")
+    with pytest.raises(SystemExit) as exc:
+        main(["identify", str(path), "--out", str(tmp_path / "o.json"), "--input-hold", "cubic"])
+    assert exc.value.code == 2 and "--input-hold" in capsys.readouterr().err
+    with pytest.raises(IdentificationError, match="h.csv: --input-hold 'cubic': expected one"):
+        identify(path, input_hold="cubic")
+
+
+# --------------------------------------------------------------------------- ROS 2 bags
+
+
+@pytest.fixture(scope="module")
+def bag_run(tmp_path_factory):
+    """10 s of the excitation (noisy sensors) by ``mwmr run --bag``: the CSV and its bag."""
+    out = tmp_path_factory.mktemp("bagrun")
+    assert main(["run", "excitation", "--controller", "open-loop", "--out", str(out / "run"),
+                 "--quiet", "--no-plots", "--bag", str(out / "bag"),
+                 "--set", "simulation.duration=10", *(f"--set={s}" for s in TRUE_PLANT),
+                 *(f"--set={s}" for s in NOISY_SENSORS)]) == 0
+    return out / "run" / "log.csv", out / "bag"
+
+
+def test_bag_identifies_like_its_csv_twin(bag_run, tmp_path):
+    """The bag of ``mwmr run --bag`` reads back to the CSV's data and, through
+    ``mwmr identify BAG`` (no --topics: the default layout), to the same parameters."""
+    from identification.bag import load_bag
+
+    csv, bag = bag_run
+    a, b = load_log(csv), load_bag(bag)
+    for name in ("time", "tau", "theta", "pose"):
+        np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=0, atol=1e-12)
+    out = tmp_path / "bag.json"
+    assert main(["identify", str(bag), "--out", str(out)]) == 0
+    from_bag = json.loads(out.read_text())["parameters"]
+    from_csv = identify(csv).parameters        # both read, one fit each
+    for name, p in from_csv.items():
+        assert from_bag[name]["value"] == pytest.approx(p.value, rel=1e-7), name
+
+
+def _bag(folder: Path, joint_names=("wheel1", "wheel2", "wheel3", "wheel4"), stamps=None,
+         with_pose=True, n=300, sqlite=False) -> Path:
+    """A small bag in the default layout (custom joint names, stamps, pose or not; MCAP or
+    sqlite3 storage)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    t = ts.types
+    stamps = np.arange(n) * 0.01 if stamps is None else stamps
+    storage = StoragePlugin.SQLITE3 if sqlite else StoragePlugin.MCAP
+    with Writer(folder, version=8, storage_plugin=storage) as w:
+        cj = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=ts)
+        cp = w.add_connection("/pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
+        for k, s in enumerate(stamps):
+            ns = int(round(s * 1e9))
+            hdr = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](
+                sec=ns // 10**9, nanosec=ns % 10**9), frame_id="")
+            v = np.full(4, 0.1 * k)
+            w.write(cj, ns, ts.serialize_cdr(t["sensor_msgs/msg/JointState"](
+                header=hdr, name=list(joint_names), position=v, velocity=v, effort=v),
+                "sensor_msgs/msg/JointState"))
+            if with_pose:
+                pose = t["geometry_msgs/msg/Pose"](
+                    position=t["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                    orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))
+                w.write(cp, ns, ts.serialize_cdr(t["geometry_msgs/msg/PoseStamped"](
+                    header=hdr, pose=pose), "geometry_msgs/msg/PoseStamped"))
+    return folder
+
+
+@pytest.mark.parametrize("kind, expected", [
+    ("no-pose", "/pose is empty"),
+    ("joints", "no joint(s) wheel4"),
+    ("stamps", "/joint_states: time stamps do not increase"),
+    ("field", "has no field 'angle_deg'"),
+    ("topic", "no topic /wheels"),
+])
+def test_bad_bags_exit_2(tmp_path, capsys, kind, expected):
+    stamps = np.arange(300) * 0.01
+    if kind == "stamps":
+        stamps[100] = stamps[98]
+    bag = _bag(tmp_path / "bag", with_pose=kind != "no-pose", stamps=stamps,
+               sqlite=kind == "joints",                      # read through sqlite3 too
+               joint_names=("wheel1", "wheel2", "wheel3", "w4") if kind == "joints"
+               else ("wheel1", "wheel2", "wheel3", "wheel4"))
+    args = ["identify", str(bag), "--out", str(tmp_path / "o.json")]
+    if kind in ("field", "topic"):
+        topics = tmp_path / "map.toml"
+        topics.write_text('[wheels]\nangle = "angle_deg"\n' if kind == "field"
+                          else '[wheels]\ntopic = "/wheels"\n')
+        args += ["--topics", str(topics)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert str(bag) in err and expected in err, err
+    assert not (tmp_path / "o.json").exists()
