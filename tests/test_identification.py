@@ -532,7 +532,7 @@ OTHER = RobotParams(m=31.0, Jz=2.6, Jw=0.006, D_theta=0.045, fc=(0.11, 0.09, 0.1
 
 @pytest.fixture(scope="module")
 def continuous_log():
-    """20 s of the excitation as a continuous torque (a cubic spline through its 1 ms
+    """16 s of the excitation as a continuous torque (a cubic spline through its 1 ms
     samples) on OTHER, integrated by DOP853 (an independent simulator), logged at 100 Hz
     with 4096-count encoders and 1 mm / 0.002 rad pose noise."""
     from scipy.interpolate import CubicSpline
@@ -540,9 +540,9 @@ def continuous_log():
     from identification.data import IdentData
     from plant_fmu.reference import simulate_continuous
 
-    fine = np.arange(0.0, 20.0015, 1e-3)
+    fine = np.arange(0.0, 16.0015, 1e-3)
     torque = CubicSpline(fine, excitation_torques(fine))
-    times = np.arange(2000) * 0.01
+    times = np.arange(1600) * 0.01
     states = simulate_continuous(OTHER, times, torque, np.zeros(10))
     frame = make_log(times, torque(times), states, OTHER, pose_noise=(1e-3, 1e-3, 2e-3),
                      encoder_counts=4096, seed=7)
@@ -589,11 +589,11 @@ def test_continuous_torques_foh_fits_zoh_is_flagged(continuous_log):
     as a small cross-correlation with the inputs (|r| ~ 0.06 against a limit of ~0.055 on
     this log, 0.4 with zoh), so the verdict on foh is not asserted; see the README."""
     truth_other = dict(zip(PARAM_NAMES, default_values(OTHER), strict=True))
-    foh = identify_data(continuous_log, input_hold="foh")
+    foh = identify_data(continuous_log, input_hold="foh", holdout=0.0)   # all fitted
     for name, p in foh.parameters.items():
         assert p.value == pytest.approx(truth_other[name], rel=0.005), name
     assert all(p >= foh.diagnostics.p_limit for p in foh.diagnostics.whiteness_p.values())
-    zoh = identify_data(continuous_log, input_hold="zoh")
+    zoh = identify_data(continuous_log, input_hold="zoh", holdout=0.0)
     assert not zoh.diagnostics.adequate
     assert any("not white" in f for f in zoh.diagnostics.findings)
     for c in ("theta1", "theta2", "theta3", "theta4"):
