@@ -28,8 +28,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -37,6 +39,7 @@ from scipy.interpolate import CubicSpline
 from identification.data import IdentData, load_log
 from identification.identify import identify_data
 from identification.regression import PARAM_NAMES, default_values
+from mwmr.master import run_scenario
 from plant_fmu.reference import RobotParams, simulate, simulate_continuous
 from scenarios import SCENARIO_DIR, load_scenario
 
@@ -67,8 +70,7 @@ def sensed(times: np.ndarray, tau: np.ndarray, states: np.ndarray, seed: int,
 
 
 def fmu_data(seed: int, seconds: float) -> IdentData:
-    from mwmr.master import run_scenario
-
+    """The excitation co-simulated with the FMU on TRUE, noisy sensors (module docstring)."""
     rng = np.random.default_rng(1000 + seed)
     vx0, vy0 = rng.uniform(-0.02, 0.02, 2)
     overrides = [f"plant.{k}={v}" for k, v in TRUE.values().items() if k in PARAM_NAMES]
@@ -77,8 +79,6 @@ def fmu_data(seed: int, seconds: float) -> IdentData:
                   f"sensors.pose_noise={POSE_NOISE.tolist()}",
                   f"sensors.encoder_counts={COUNTS}"]
     scenario = load_scenario(SCENARIO_DIR / "excitation.toml", overrides)
-    import tempfile
-    from pathlib import Path
     with tempfile.TemporaryDirectory() as tmp:
         run_scenario(scenario, "open-loop", Path(tmp), progress=False)
         return load_log(Path(tmp) / "log.csv")
@@ -99,6 +99,7 @@ def continuous_states(seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 
 def jitter_data(seed: int, seconds: float) -> IdentData:
+    """Robot OTHER sampled (and driven) at instants jittered by +-2 ms (module docstring)."""
     rng = np.random.default_rng(2000 + seed)
     times = np.arange(int(round(seconds / STEP))) * STEP
     tau = excitation(times)

@@ -10,7 +10,8 @@ Typical use (what ``mwmr identify LOG.csv --out FILE`` does)::
 
 Modules: ``data`` (reading and checking a log), ``derivatives`` (Savitzky-Golay
 derivatives, yaw-disturbance estimate), ``regression`` (linear least squares on the
-projected equations), ``output_error`` (refinement by simulation), ``validate`` (NRMSE on
-held-out data), ``identify`` (the pipeline and its report). The files are written by
+projected equations), ``output_error`` (refinement by simulation), ``residuals`` (residual
+analysis and the verdict ``model_adequate``), ``validate`` (NRMSE on held-out data), ``bag``
+(logs from ROS 2 bags), ``identify`` (the pipeline and its report). The files are written by
 ``mwmr.identify``.
 """
