@@ -66,8 +66,8 @@ class FrictionModel:
 
 
 def _fit(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, float], window: int,
-         fw: np.ndarray | None) -> LinearEstimate:
-    reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry, window, fw=fw)
+         fw: np.ndarray | None, hold: str) -> LinearEstimate:
+    reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry, window, fw=fw, hold=hold)
     # fs defaults to 0, which would make its column look unexcited: judge it at the
     # scale of the Coulomb torques
     base = geometry.with_values({"fs": float(np.mean(geometry.fc))})
@@ -81,7 +81,7 @@ def _m2ll(lin: LinearEstimate) -> float:
 
 
 def _stribeck(fit: IdentData, geometry: RobotParams, coulomb: LinearEstimate, window: int,
-              fw: np.ndarray | None) -> float:
+              fw: np.ndarray | None, hold: str) -> float:
     """The profiled ``w_s``: least weighted residual of the Coulomb model's fitted columns
     plus ``fs``, solved without bounds (its parameters held as in ``coulomb``, rows weighted
     by its residual levels), on the grid, then at the vertex of the parabola through the
@@ -95,7 +95,7 @@ def _stribeck(fit: IdentData, geometry: RobotParams, coulomb: LinearEstimate, wi
 
     def cost(w_s: float) -> float:
         reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry.with_values({"w_s": w_s}),
-                              window, fw=fw)
+                              window, fw=fw, hold=hold)
         rhs = (reg.b - reg.A[:, ~free] @ coulomb.values[~free]) * weights
         a = reg.A[:, free] * weights[:, None]
         x = np.linalg.lstsq(a, rhs, rcond=None)[0]
@@ -115,7 +115,7 @@ def _stribeck(fit: IdentData, geometry: RobotParams, coulomb: LinearEstimate, wi
 
 def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, float],
                     window: int, fw: np.ndarray | None = None,
-                    forced: str | None = None) -> FrictionModel:
+                    forced: str | None = None, hold: str = "zoh") -> FrictionModel:
     """Fit the ladder on ``fit`` and choose by BIC (module docstring), or take ``forced``.
 
     Parameters
@@ -133,6 +133,8 @@ def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, f
         :func:`~identification.regression.build_regressor`.
     forced : str, optional
         Fit only this model (``--friction``).
+    hold : {"zoh", "foh"}
+        How the torques act between samples (docs/design.md §6.1).
 
     Returns
     -------
@@ -159,16 +161,16 @@ def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, f
     for name in names:
         fix = {**{p: 0.0 for p in FRICTION_MODELS[name]}, **fixed}
         if name == "stribeck":
-            coulomb = coulomb or _fit(fit, geometry, {"fs": 0.0, **fixed}, window, fw)
-            w_s = _stribeck(fit, geometry, coulomb, window, fw)
-            lin = _fit(fit, geometry.with_values({"w_s": w_s}), fix, window, fw)
+            coulomb = coulomb or _fit(fit, geometry, {"fs": 0.0, **fixed}, window, fw, hold)
+            w_s = _stribeck(fit, geometry, coulomb, window, fw, hold)
+            lin = _fit(fit, geometry.with_values({"w_s": w_s}), fix, window, fw, hold)
             fs = float(lin.values[PARAM_NAMES.index("fs")])
             fs_fitted = bool(lin.estimated[PARAM_NAMES.index("fs")])
             geom = geometry.with_values({"w_s": w_s, "fs": fs if fs > 0 else geometry.fs})
             extra = {"w_s": w_s, "fs": fs, "fs_estimated": fs_fitted}
             k = int(lin.estimated.sum()) + 1
         else:
-            lin = _fit(fit, geometry, fix, window, fw)
+            lin = _fit(fit, geometry, fix, window, fw, hold)
             geom, extra, k = geometry, {}, int(lin.estimated.sum())
             fs_fitted = True
             if name == "coulomb":
