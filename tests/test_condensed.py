@@ -190,8 +190,7 @@ def iae_difference(a: pd.DataFrame, b: pd.DataFrame, step: float = 0.1) -> float
 
 
 NOT_WITHIN = {
-    "hetmpc": "IAE differs by 4.6e-6 (phi)",
-    "smo-hetmpc": "IAE differs by 3e-5 / 1e-4 / 2.7e-3 (x / y / phi)",
+    "hetmpc": "IAE differs by 1.9e-6 / 3.4e-6 / 4.6e-6 (x / y / phi)",
 }
 
 

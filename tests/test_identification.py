@@ -242,6 +242,9 @@ def test_noise_free_log_within_0_001_percent(clean_result):
     # error floor of the FMU's integrator against the output-error RK4 and the SG filter:
     # measured 7.5e-6 (Jz), 5.7e-6 (Jw), <= 1e-6 for the others, 1.3x under the claim.
     for name, p in clean_result.parameters.items():
+        if p.fixed:   # fs: the friction ladder chose Coulomb + viscous (no Stribeck term)
+            assert name == "fs" and p.value == 0.0
+            continue
         assert p.identifiable, (name, p.reason)
         assert p.value == pytest.approx(truth(name), rel=1e-5), name
         # intervals from the residuals that remain (integration error), not zero width,
@@ -423,6 +426,9 @@ def test_json_matches_schema_and_toml_loads(noisy_result, tmp_path):
         # the file holds the fit's own interval, and (identifiable) it contains the truth
         assert (entry["value"], lo, hi) == (noisy_result.parameters[name].value,
                                             *noisy_result.parameters[name].ci95), name
+        if entry["fixed"]:    # fs: not in the friction model the ladder chose
+            assert entry["ci95_nominal"] == [None, None] and lo == hi == 0.0, name
+            continue
         nlo, nhi = entry["ci95_nominal"]
         assert lo <= nlo <= nhi <= hi, name           # the reported one is never narrower
         assert (not entry["identifiable"]) or lo <= truth(name) <= hi, (name, lo, hi)
