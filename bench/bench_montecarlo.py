@@ -1,9 +1,10 @@
 """``mwmr montecarlo`` wall time with 1 worker and with 2 Dask workers, in one run.
 
-Usage: python bench/bench_montecarlo.py [--trials 30]. Runs the trials of eq. (36) for the
-six controllers serially (--workers 1) and on a 2-worker local Dask cluster, checks that the
-two summaries are identical, and prints both wall times, their ratio (target >= 1.7) and
-the peak resident memory of this process and of its children (the Dask workers).
+Usage: python bench/bench_montecarlo.py [--trials 30] [--set controller.solver=DAQP]. Runs
+the trials of eq. (36) for the six controllers serially (--workers 1) and on a 2-worker local
+Dask cluster, checks that the two summaries are identical, and prints both wall times, their
+ratio (issue 11's target: >= 1.8, and <= 60 s on 2 workers) and the peak resident memory of
+this process and of its children (the Dask workers).
 """
 
 from __future__ import annotations
@@ -21,8 +22,10 @@ from scenarios.loader import load_scenario, scenario_path
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--trials", type=int, default=30)
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="scenario override, e.g. controller.solver=DAQP")
     args = ap.parse_args()
-    scenario = load_scenario(scenario_path("lemniscate"))
+    scenario = load_scenario(scenario_path("lemniscate"), args.set)
     walls, summaries = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
         for workers in (1, 2):
@@ -33,7 +36,7 @@ def main() -> None:
             walls[workers] = time.perf_counter() - t0
     self_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     child_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    print(f"\n{args.trials} trials x 6 controllers")
+    print(f"\n{args.trials} trials x 6 controllers {' '.join(args.set)}")
     print(f"1 worker : {walls[1]:.1f} s")
     print(f"2 workers: {walls[2]:.1f} s   speed-up {walls[1] / walls[2]:.2f}x")
     print(f"identical summaries: {summaries[1] == summaries[2]}")
