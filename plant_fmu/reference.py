@@ -293,8 +293,8 @@ class Friction:
         """
         w = np.asarray(w)
         smooth_sign = np.tanh(w / self.w_eps)
-        if np.ndim(self.fs) == 0 and self.fs == 0.0:
-            return self.fc * smooth_sign    # no Stribeck term (the default): no exp, 3 us less
+        if not np.any(self.fs):
+            return self.fc * smooth_sign    # no Stribeck term (the default): no exp
         return (self.fc + self.fs * np.exp(-(w / self.w_s) ** 2)) * smooth_sign
 
     def net(self, tau: np.ndarray, w: np.ndarray) -> np.ndarray:
