@@ -10,7 +10,10 @@ Each is fitted by the linear stage (:func:`identification.regression.fit_linear`
 same rows; ``w_s`` enters nonlinearly and is profiled first: the weighted residual of the
 Coulomb model's columns plus the ``fs`` column (plain least squares, rows weighted as in
 the Coulomb fit) on a grid of ``w_s``, refined by a parabola through the best three points
-(in ``log w_s``).
+(in ``log w_s``). On a long log the profile uses PROFILE_CHUNKS pieces spread evenly
+over it, PROFILE_SAMPLES samples in all (``profile_samples`` in the block; all of a shorter
+log), so its cost stays bounded; the models are then fitted on all rows, which are built
+once per ``w_s`` (the viscous and Coulomb models share them).
 The models are compared by the Gaussian log-likelihood of the two row types' residuals,
 ``-2 log L = sum over row types of n_type log(sigma_type^2)``. The residuals of the filtered
 equations are correlated over one Savitzky-Golay window (the lag of the HAC covariance), so
@@ -29,7 +32,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from identification.data import IdentData, IdentificationError
-from identification.regression import PARAM_NAMES, LinearEstimate, build_regressor, fit_linear
+from identification.regression import (
+    PARAM_NAMES,
+    LinearEstimate,
+    Regressor,
+    build_regressor,
+    fit_linear,
+)
 from plant_fmu.reference import RobotParams
 
 #: The ladder, simplest first: model name -> the friction parameters it leaves out (fixed 0).
@@ -40,6 +49,10 @@ FRICTION_MODELS: dict[str, tuple[str, ...]] = {
 }
 W_S_GRID = np.geomspace(0.05, 5.0, 13)
 """Stribeck speeds [rad/s] of the profile (then refined between grid points)."""
+PROFILE_SAMPLES = 60_000
+"""Most samples of the ``w_s`` profile (10 min at 100 Hz), in PROFILE_CHUNKS pieces."""
+PROFILE_CHUNKS = 8
+"""Pieces of a long log that the ``w_s`` profile uses (spread evenly over it)."""
 
 
 @dataclass(frozen=True)
@@ -57,23 +70,39 @@ class FrictionModel:
         estimate as its starting value (the Stribeck model), else the given geometry.
     selection : dict
         The ``model_selection`` block of the JSON report.
+    regressor : Regressor
+        The rows of the chosen model (for its ``geometry``).
     """
 
     name: str
     fix: dict[str, float]
     geometry: RobotParams
     selection: dict
+    regressor: Regressor
 
 
-def _fit(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, float], window: int,
-         fw: np.ndarray | None, hold: str) -> LinearEstimate:
-    reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry, window, fw=fw, hold=hold)
+def _rows(fit: IdentData, geometry: RobotParams, window: int, fw: np.ndarray | None,
+          hold: str) -> Regressor:
+    return build_regressor(fit.theta, fit.tau, fit.dt, geometry, window, fw=fw, hold=hold)
+
+
+def _fit(reg: Regressor, geometry: RobotParams, fixed: Mapping[str, float], window: int,
+         source: str) -> LinearEstimate:
     # fs defaults to 0, which would make its column look unexcited: judge it at the
     # scale of the Coulomb torques
     base = geometry.with_values({"fs": float(np.mean(geometry.fc))})
-    return fit_linear(reg, fixed=fixed, base=base, source=fit.source, lag=window)
+    return fit_linear(reg, fixed=fixed, base=base, source=source, lag=window)
 
 
+def _profile_pieces(fit: IdentData, fw: np.ndarray | None
+                    ) -> list[tuple[IdentData, np.ndarray | None]]:
+    """The parts of ``fit`` (and of ``fw``) the ``w_s`` profile uses (module docstring)."""
+    if fit.n <= PROFILE_SAMPLES:
+        return [(fit, fw)]
+    length = PROFILE_SAMPLES // PROFILE_CHUNKS
+    starts = np.linspace(0, fit.n - length, PROFILE_CHUNKS).round().astype(int)
+    return [(fit.slice(a, a + length), None if fw is None else fw[a: a + length])
+            for a in starts]
 def _m2ll(lin: LinearEstimate) -> float:
     """``-2 log L`` of the rows (two translation rows and one yaw row per sample)."""
     n = lin.rows // 3
@@ -81,23 +110,26 @@ def _m2ll(lin: LinearEstimate) -> float:
 
 
 def _stribeck(fit: IdentData, geometry: RobotParams, coulomb: LinearEstimate, window: int,
-              fw: np.ndarray | None, hold: str) -> float:
-    """The profiled ``w_s``: least weighted residual of the Coulomb model's fitted columns
-    plus ``fs``, solved without bounds (its parameters held as in ``coulomb``, rows weighted
-    by its residual levels), on the grid, then at the vertex of the parabola through the
-    best point and its neighbours in ``log w_s`` (kept if better)."""
+              fw: np.ndarray | None, hold: str) -> tuple[float, int]:
+    """The profiled ``w_s`` and the samples it used: least weighted residual of the Coulomb
+    model's fitted columns plus ``fs``, solved without bounds (its parameters held as in
+    ``coulomb``, rows weighted by its residual levels), on the grid, then at the vertex of
+    the parabola through the best point and its neighbours in ``log w_s`` (kept if
+    better), over the pieces of :func:`_profile_pieces`."""
     j = PARAM_NAMES.index("fs")
     free = coulomb.estimated.copy()
     free[j] = True
-    rows = coulomb.rows // 3
     sig_t, sig_r = (max(sig, 1e-12) for sig in coulomb.sigma)
-    weights = np.tile([1.0 / sig_t, 1.0 / sig_t, 1.0 / sig_r], rows)
+    pieces = _profile_pieces(fit, fw)
 
     def cost(w_s: float) -> float:
-        reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry.with_values({"w_s": w_s}),
-                              window, fw=fw, hold=hold)
-        rhs = (reg.b - reg.A[:, ~free] @ coulomb.values[~free]) * weights
-        a = reg.A[:, free] * weights[:, None]
+        geom = geometry.with_values({"w_s": w_s})
+        regs = [_rows(piece, geom, window, fw_p, hold) for piece, fw_p in pieces]
+        A = np.concatenate([reg.A for reg in regs])
+        b = np.concatenate([reg.b for reg in regs])
+        weights = np.tile([1.0 / sig_t, 1.0 / sig_t, 1.0 / sig_r], len(b) // 3)
+        rhs = (b - A[:, ~free] @ coulomb.values[~free]) * weights
+        a = A[:, free] * weights[:, None]
         x = np.linalg.lstsq(a, rhs, rcond=None)[0]
         return float(np.sum((rhs - a @ x) ** 2))
 
@@ -110,7 +142,7 @@ def _stribeck(fit: IdentData, geometry: RobotParams, coulomb: LinearEstimate, wi
             vertex = float(np.exp(-a1 / (2 * a2)))
             if cost(vertex) < costs[i]:
                 w_s = vertex
-    return w_s
+    return w_s, sum(piece.n for piece, _ in pieces)
 
 
 def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, float],
@@ -156,21 +188,27 @@ def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, f
     samples = fit.n
     n_eff = max(samples / window, 2.0)
     models: dict[str, dict] = {}
-    fits: dict[str, tuple[dict[str, float], RobotParams]] = {}
+    fits: dict[str, tuple[dict[str, float], RobotParams, Regressor]] = {}
     coulomb = None
+    base_rows = None
+    profile_samples = None
     for name in names:
         fix = {**{p: 0.0 for p in FRICTION_MODELS[name]}, **fixed}
         if name == "stribeck":
-            coulomb = coulomb or _fit(fit, geometry, {"fs": 0.0, **fixed}, window, fw, hold)
-            w_s = _stribeck(fit, geometry, coulomb, window, fw, hold)
-            lin = _fit(fit, geometry.with_values({"w_s": w_s}), fix, window, fw, hold)
+            base_rows = base_rows or _rows(fit, geometry, window, fw, hold)
+            coulomb = coulomb or _fit(base_rows, geometry, {"fs": 0.0, **fixed}, window,
+                                      fit.source)
+            w_s, profile_samples = _stribeck(fit, geometry, coulomb, window, fw, hold)
+            rows = _rows(fit, geometry.with_values({"w_s": w_s}), window, fw, hold)
+            lin = _fit(rows, geometry.with_values({"w_s": w_s}), fix, window, fit.source)
             fs = float(lin.values[PARAM_NAMES.index("fs")])
             fs_fitted = bool(lin.estimated[PARAM_NAMES.index("fs")])
             geom = geometry.with_values({"w_s": w_s, "fs": fs if fs > 0 else geometry.fs})
             extra = {"w_s": w_s, "fs": fs, "fs_estimated": fs_fitted}
             k = int(lin.estimated.sum()) + 1
         else:
-            lin = _fit(fit, geometry, fix, window, fw, hold)
+            rows = base_rows = base_rows or _rows(fit, geometry, window, fw, hold)
+            lin = _fit(rows, geometry, fix, window, fit.source)
             geom, extra, k = geometry, {}, int(lin.estimated.sum())
             fs_fitted = True
             if name == "coulomb":
@@ -180,11 +218,13 @@ def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, f
                         "residual_sd_N": {"translation": lin.sigma[0],
                                           "yaw_over_a": lin.sigma[1]},
                         **extra, "candidate": fs_fitted}
-        fits[name] = (fix, geom)
+        fits[name] = (fix, geom, rows)
     candidates = [n for n in names if models[n]["candidate"]] or names
     chosen = forced or min(candidates, key=lambda n: models[n]["bic"])
-    fix, geom = fits[chosen]
+    fix, geom, rows = fits[chosen]
     selection = {"chosen": chosen, "forced": forced is not None, "criterion": "BIC",
                  "effective_samples": n_eff, "models": models}
+    if profile_samples is not None:
+        selection["profile_samples"] = profile_samples
     return FrictionModel(chosen, {p: v for p, v in fix.items() if p not in fixed}, geom,
-                         selection)
+                         selection, rows)

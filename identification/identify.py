@@ -44,12 +44,14 @@ then gets little weight), an output-error fit that did not improve on the linear
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from identification.bag import DEFAULT_LAYOUT, TopicMap, load_bag
 from identification.data import (
@@ -62,6 +64,7 @@ from identification.data import (
 from identification.derivatives import sg_window, yaw_drift
 from identification.friction_models import select_friction
 from identification.output_error import (
+    MAX_SEGMENTS,
     SIGMA_FLOOR,
     OEResult,
     fit_output_error,
@@ -70,7 +73,6 @@ from identification.output_error import (
 from identification.regression import (
     PARAM_NAMES,
     LinearEstimate,
-    build_regressor,
     default_values,
     fit_linear,
 )
@@ -84,6 +86,12 @@ POOR_FIT = 90.0
 """Validation NRMSE fit [%] of the wheel speeds below which the result carries a warning."""
 POSE_DRIFT = 3.0
 """Pose residual / pose noise level above which the pose is reported as inconsistent."""
+PROGRESS_MIN_SAMPLES = 50_000
+"""Logs from this many samples on show a progress bar of the stages (on stderr, with
+``progress``): their stages take seconds each (docs/design.md §6.10)."""
+STAGES = ("friction models + linear fit", "output error", "residual analysis",
+          "validation")
+"""The stages of the progress bar."""
 
 
 @dataclass
@@ -196,7 +204,7 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
              geometry: RobotParams | None = None, refine: bool = True,
              time_unit: str = "s", angle_unit: str = "rad",
              friction: str | None = None, input_hold: str = "zoh",
-             topics: TopicMap | None = None) -> IdentResult:
+             topics: TopicMap | None = None, progress: bool = False) -> IdentResult:
     """Identify ``m, Jz, Jw, D_theta, fc1..fc4`` from the log at ``log_path``.
 
     Parameters
@@ -229,6 +237,8 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
     topics : TopicMap, optional
         Where a bag keeps the wheels and the pose (default: the layout of
         ``mwmr run --bag``); also used for a validation bag.
+    progress : bool
+        Show a progress bar of the stages on stderr for a long log (PROGRESS_MIN_SAMPLES).
 
     Returns
     -------
@@ -249,7 +259,7 @@ def identify(log_path: str | Path, *, columns: Mapping[str, str] | None = None,
     val = load(validation_log) if validation_log is not None else None
     return identify_data(data, fix=fix, validation=val, holdout=holdout, geometry=geometry,
                          refine=refine, friction=friction,
-                         input_hold=input_hold)
+                         input_hold=input_hold, progress=progress)
 
 
 def _check_fix(fix: Mapping[str, float] | None, source: str) -> dict[str, float]:
@@ -276,7 +286,8 @@ def _check_fix(fix: Mapping[str, float] | None, source: str) -> dict[str, float]
 def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
                   validation: IdentData | None = None, holdout: float = 0.25,
                   geometry: RobotParams | None = None, refine: bool = True,
-                  friction: str | None = None, input_hold: str = "zoh") -> IdentResult:
+                  friction: str | None = None, input_hold: str = "zoh",
+                  progress: bool = False) -> IdentResult:
     """:func:`identify` on an already loaded log (and optional validation log).
 
     Parameters
@@ -296,6 +307,8 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
     friction : {"viscous", "coulomb", "stribeck"}, optional
     input_hold : str
         As for :func:`identify`.
+    progress : bool
+        As for :func:`identify`.
 
     Returns
     -------
@@ -311,7 +324,6 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
     geometry = geometry or RobotParams()
     hold = check_hold(input_hold, data.source)
     fixed = _check_fix(fix, data.source)
-    timings: dict[str, float] = {}
     if validation is not None:
         fit, val = data, validation
         note = f"second log {validation.source}"
@@ -337,6 +349,40 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
             f"{data.source}: no excitation: all torques tau1..tau4 are zero, so no parameter "
             "can be identified; record a log with an excitation (scenarios/excitation.toml)")
 
+    bar = _Progress(progress and data.n >= PROGRESS_MIN_SAMPLES)
+    try:
+        return _stages(data, fit, val, note, fixed, geometry, hold, refine, friction, bar)
+    finally:
+        bar.close()
+
+
+class _Progress:
+    """A progress bar over STAGES on stderr (or nothing, when not ``show``)."""
+
+    def __init__(self, show: bool) -> None:
+        self.bar = tqdm(total=len(STAGES), desc="identify", unit="stage", file=sys.stderr,
+                        disable=not show)
+        self.started = False
+
+    def stage(self, name: str) -> None:
+        """Mark the previous stage done and show ``name``."""
+        if self.started:
+            self.bar.update(1)
+        self.started = True
+        self.bar.set_description_str(f"identify: {name}")
+
+    def close(self) -> None:
+        """Complete the bar (stages not run count as done) and close it."""
+        self.bar.update(self.bar.total - self.bar.n)
+        self.bar.close()
+
+
+def _stages(data: IdentData, fit: IdentData, val: IdentData | None, note: str,
+            fixed: dict[str, float], geometry: RobotParams, hold: str, refine: bool,
+            friction: str | None, bar: _Progress) -> IdentResult:
+    """The stages of :func:`identify_data` after its checks (``bar`` shows them)."""
+    timings: dict[str, float] = {}
+    bar.stage(STAGES[0])
     t0 = time.perf_counter()
     window = sg_window(fit.dt)
     notes: list[str] = []
@@ -350,8 +396,8 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
             "wheel-driven velocity)")
     model = select_friction(fit, geometry, fixed, window, fw, forced=friction, hold=hold)
     fixed, geometry = {**fixed, **model.fix}, model.geometry
-    reg = build_regressor(fit.theta, fit.tau, fit.dt, geometry, window, fw=fw, hold=hold)
-    lin = fit_linear(reg, fixed=fixed, base=geometry, source=data.source, lag=window)
+    lin = fit_linear(model.regressor, fixed=fixed, base=geometry, source=data.source,
+                     lag=window)
     timings["linear_s"] = time.perf_counter() - t0
 
     # Parameters the linear stage cannot determine at all (interval wider than the value)
@@ -369,9 +415,11 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
     final_values, final_ci = start.copy(), lin.ci95.copy()
     nominal_ci = final_ci
     if refine and fitted:
+        bar.stage(STAGES[1])
         oe = fit_output_error(fit, geometry, dict(zip(PARAM_NAMES, start, strict=True)),
                               fitted, fw=fw, hold=hold)
         timings["output_error_s"] = oe.wall_s
+        bar.stage(STAGES[2])
         t0 = time.perf_counter()
         idx = oe.segment_index
         diagnostics = analyse(oe.residuals, fit.tau[idx],
@@ -429,6 +477,7 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
                          model_selection=model.selection,
                          diagnostics=diagnostics, input_hold=hold)
     if val is not None:
+        bar.stage(STAGES[3])
         t0 = time.perf_counter()
         vdrift = yaw_drift(val.theta, val.pose[:, 2], val.dt, geometry)
         result.validation = validate(result.params(), val, note,
@@ -516,7 +565,10 @@ def result_json(result: IdentResult, plot_name: str | None = None,
         "timings_s": {k: round(v, 3) for k, v in result.timings.items()},
     }
     if oe is not None:
-        fit["output_error"] = {"segments": oe.n_segments, "segment_samples": oe.segment_samples,
+        fit["output_error"] = {"segments": oe.n_segments,
+                               "segments_available": oe.segments_available,
+                               "max_segments": MAX_SEGMENTS,
+                               "segment_samples": oe.segment_samples,
                                "rk4_substeps": oe.n_substeps, "evaluations": oe.nfev,
                                "converged": oe.success, "message": oe.message,
                                "residual_rms": oe.sigma,

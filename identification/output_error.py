@@ -71,6 +71,10 @@ from plant_fmu.reference import BodyDynamics, Friction, RobotParams, body_jacobi
 
 SEGMENT_S = 2.0
 """Target segment length [s]."""
+MAX_SEGMENTS = 32
+"""Most segments fitted: a longer log is cut into pieces as usual and this many, spread
+evenly over it, are used (``segments`` of ``segments_available`` in the JSON report), so the
+fit's cost and memory do not grow with the log's length (docs/design.md §6.6)."""
 TYPICAL_SCALE = {"m": 1.0, "Jz": 0.1, "Jw": 1e-3, "D_theta": 1e-3}
 """Smallest scale of each parameter for steps and finite differences (1e-2 for the others,
 the friction torques [N m])."""
@@ -322,6 +326,9 @@ class OEResult:
         Final weighted cost.
     n_segments, segment_samples, n_substeps : int
         The layout: segments, samples per segment, RK4 substeps per log step.
+    segments_available : int
+        Pieces the fitted data was cut into; ``n_segments`` of them (at most MAX_SEGMENTS,
+        spread evenly) were fitted.
     nfev : int
         Residual evaluations.
     success : bool
@@ -356,6 +363,7 @@ class OEResult:
     sigma: dict[str, float]
     cost: float
     n_segments: int
+    segments_available: int
     segment_samples: int
     n_substeps: int
     nfev: int
@@ -442,7 +450,8 @@ def quantization_errors(theta: np.ndarray, q: float, sigma: np.ndarray,
 
 
 def segment_starts(w: np.ndarray, dt: float, segment_s: float = SEGMENT_S,
-                   slack: float = 0.125) -> tuple[np.ndarray, int]:
+                   slack: float = 0.125, max_segments: int = MAX_SEGMENTS
+                   ) -> tuple[np.ndarray, int, int]:
     """Start samples and common length of the output-error segments.
 
     The log is cut into ``S`` pieces of about ``segment_s``; each segment is ``slack`` of a
@@ -462,6 +471,8 @@ def segment_starts(w: np.ndarray, dt: float, segment_s: float = SEGMENT_S,
         Target piece length [s] (at least 20 samples).
     slack : float
         Fraction of a piece in which the segment may start.
+    max_segments : int
+        Most segments: of more pieces, this many spread evenly over the log are used.
 
     Returns
     -------
@@ -469,6 +480,8 @@ def segment_starts(w: np.ndarray, dt: float, segment_s: float = SEGMENT_S,
         Start sample of each segment.
     seg_len : int
         Samples per segment, the same for all.
+    pieces : int
+        Pieces the log was cut into (S when at most ``max_segments``).
     """
     n = len(w)
     piece = max(20, int(round(segment_s / dt)))
@@ -477,9 +490,10 @@ def segment_starts(w: np.ndarray, dt: float, segment_s: float = SEGMENT_S,
     free = int(slack * piece)
     seg_len = piece - free
     low = np.abs(w).min(axis=1)
+    used = np.unique(np.linspace(0, n_seg - 1, min(n_seg, max_segments)).round().astype(int))
     starts = np.array([s * piece + int(np.argmax(low[s * piece: s * piece + free + 1]))
-                       for s in range(n_seg)])
-    return starts, seg_len
+                       for s in used])
+    return starts, seg_len, n_seg
 
 
 class _Problem:
@@ -804,7 +818,7 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
     window = sg_window(data.dt)
     w_sg = sg(data.theta, data.dt, window, 1)
     u_sg = w_sg @ body_jacobian(geometry.r, geometry.a).T
-    starts, seg_len = segment_starts(w_sg, data.dt, segment_s)
+    starts, seg_len, pieces = segment_starts(w_sg, data.dt, segment_s)
     n_seg = len(starts)
     typical = np.array([TYPICAL_SCALE.get(n, 1e-2) for n in PARAM_NAMES])
     phys_scale = np.maximum(np.abs(values0), typical)[fit_mask]
@@ -868,7 +882,8 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
                     ci95_nominal=np.column_stack([values - half_nom, values + half_nom]),
                     residuals=prob.last_raw.copy(), segment_index=idx, hold=hold,
                     fitted=fit_mask, sigma=dict(zip(CHANNELS, map(float, sigma), strict=True)),
-                    cost=float(0.5 * r @ r), n_segments=n_seg, segment_samples=seg_len,
+                    cost=float(0.5 * r @ r), n_segments=n_seg, segments_available=pieces,
+                    segment_samples=seg_len,
                     n_substeps=n_sub, nfev=prob.n_eval, success=bool(sol.success),
                     encoder_step=q, start_theta_rms=start_rms,
                     noise_estimate=dict(zip(CHANNELS, map(float, noise), strict=True)),

@@ -44,7 +44,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 from scipy.optimize import lsq_linear
 
 from identification.data import IdentificationError
@@ -104,9 +103,28 @@ class Regressor:
     samples: np.ndarray
 
 
-def _windows(x: np.ndarray, length: int, count: int, step: int = 1) -> np.ndarray:
-    """(count, ..., length) sliding windows of x along axis 0 (a view)."""
-    return sliding_window_view(x, length, axis=0)[: count * step: step]
+def _windows(x: np.ndarray, weights: np.ndarray, count: int, step: int = 1) -> np.ndarray:
+    """Weighted sums over sliding windows along axis 0: ``out[c] = sum_l weights[l]
+    x[c step + l]`` (count, ...).
+
+    One pass per weight over a contiguous slice of x, so the memory is that of x and the
+    result: a matrix product on a strided window view would copy every window, i.e.
+    ``len(weights)`` times the data.
+    """
+    blocks = -(-len(weights) // step)
+    padded = np.zeros(blocks * step)
+    padded[: len(weights)] = weights
+    rows = (count + blocks - 1) * step
+    if len(x) < rows:                    # the missing samples only meet zero weights
+        x = np.concatenate([x, np.zeros((rows - len(x), *x.shape[1:]))])
+    # phase-major copy: xt[p, k] = x[k step + p], so each weight meets a contiguous slice
+    xt = np.ascontiguousarray(np.moveaxis(x[:rows].reshape(-1, step, *x.shape[1:]), 1, 0))
+    out = np.zeros((count, *x.shape[1:]))
+    for lag, wl in enumerate(padded):
+        if wl != 0.0:
+            q, p = divmod(lag, step)
+            out += wl * xt[p, q: q + count]
+    return out
 
 
 def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
@@ -182,20 +200,22 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     u = kin.u
     su = np.column_stack([-u[:, 1], u[:, 0]])                        # S u
     fw_s = np.zeros(n) if fw is None else np.asarray(fw, dtype=float)
-    cen = _windows((u[:, 2] + fw_s)[:, None] * su, window, count) @ w_smooth   # (count, 2)
-    cen_w = _windows(fw_s[:, None] * su, window, count) @ w_smooth
-    visc = _windows(theta, window, count) @ w_theta                  # (count, 4): int g w
+    cen = _windows((u[:, 2] + fw_s)[:, None] * su, w_smooth, count)   # (count, 2)
+    cen_w = _windows(fw_s[:, None] * su, w_smooth, count)
+    visc = _windows(theta, w_theta, count)                  # (count, 4): int g w
     if hold == "foh":                                                # int g tau
-        tq = _windows(tau, window, count) @ w_smooth                 # (count, 4)
+        tq = _windows(tau, w_smooth, count)                 # (count, 4)
     else:
-        tq = _windows(tau, window - 1, count) @ w_zoh
+        tq = _windows(tau, w_zoh, count)
     frac = np.arange(fine) / fine
     wf = (kin.w[:-1, None, :] + (kin.w[1:] - kin.w[:-1])[:, None, :] * frac[None, :, None])
     wf = np.concatenate([wf.reshape(-1, 4), kin.w[-1:]])
-    reg_f = Friction.feedforward_regressors(wf, geometry.w_eps, geometry.w_s)  # (fine, 4, K)
+    # the friction regressors are diagonal in the wheels: filter their two functions of w_i
+    basis = Friction.feedforward_basis(wf, geometry.w_eps, geometry.w_s)      # (fine n, 4, 2)
     offsets = np.arange(-half * fine, half * fine + 1) / fine
     g_f = np.interp(offsets, np.arange(-half, half + 1), g) * (dt / fine)
-    coul = _windows(reg_f, 2 * half * fine + 1, count, fine) @ g_f  # (count, 4, K)
+    fb = _windows(basis, g_f, count, fine)                                     # (count, 4, 2)
+    coul = np.concatenate([fb[..., :1] * np.eye(4), fb[..., 1:]], axis=-1)    # (count, 4, K)
 
     A = np.zeros((count, 3, len(PARAM_NAMES)))
     A[:, 0, 0] = acc[:, 0] + cen[:, 0]
@@ -297,7 +317,7 @@ def collinearity(As: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     weak : ndarray, shape (p,)
         Right singular vector of the smallest singular value.
     """
-    _, s, vt = np.linalg.svd(As, full_matrices=False)
+    _, s, vt = np.linalg.svd(_reduce(As), full_matrices=False)
     with np.errstate(divide="ignore"):
         inv_s2 = np.where(s > 0, 1.0 / s**2, np.inf)
     vif = (vt.T**2) @ inv_s2
@@ -336,8 +356,19 @@ def hac_covariance(As: np.ndarray, e: np.ndarray, rows_per_sample: int, lag: int
     return bread @ meat @ bread * n / max(n - p, 1)
 
 
+def _reduce(a: np.ndarray) -> np.ndarray:
+    """The triangular factor R of ``a = Q R`` (a tall matrix; ``a`` itself when not tall):
+    it has the singular values and right singular vectors of ``a`` and ``||a x|| = ||R x||``,
+    so the fits below cost one pass over the rows (linear in the log's length)."""
+    return np.linalg.qr(a, mode="r") if a.shape[0] > a.shape[1] else a
+
+
 def _solve(As: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return lsq_linear(As, b, bounds=(0.0, np.inf), method="bvls", tol=1e-12).x
+    """``argmin ||As z - b||, z >= 0``, solved on the triangular factor of ``[As b]``."""
+    p = As.shape[1]
+    r = _reduce(np.column_stack([As, b]))
+    return lsq_linear(r[:p, :p], r[:p, p], bounds=(0.0, np.inf), method="bvls",
+                      tol=1e-12).x
 
 
 def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,

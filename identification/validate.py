@@ -10,6 +10,11 @@ phi as measured):
 
 100 % is a perfect fit, 0 % is no better than the mean; the pose, an integral of the speeds,
 accumulates every error of the free run and is the stricter test.
+
+Bounded cost. The free run is a loop over the log steps, so validation data longer than
+MAX_FREE_RUN_S is validated on MAX_WINDOWS free runs of WINDOW_S each, spread evenly over
+it and simulated in one batch (each started like the single run); the fit is over the
+windows one after the other (docs/design.md §6.7).
 """
 
 from __future__ import annotations
@@ -26,6 +31,12 @@ from plant_fmu.reference import RobotParams, body_jacobian
 
 CHANNELS = ("w1", "w2", "w3", "w4", "x", "y", "phi")
 CHANNEL_UNITS = ("rad/s",) * 4 + ("m", "m", "rad")
+MAX_FREE_RUN_S = 120.0
+"""Longest validation data [s] run free in one piece."""
+WINDOW_S = 30.0
+"""Length [s] of each free run on longer validation data."""
+MAX_WINDOWS = 4
+"""Free runs on longer validation data."""
 
 
 def nrmse(y: np.ndarray, yhat: np.ndarray) -> float:
@@ -77,12 +88,14 @@ class ValidationResult:
         return len(self.time)
 
 
-def free_run(params: RobotParams, data: IdentData, start: int,
-             n_sub: int | None = None, fw: np.ndarray | None = None, hold: str = "zoh"
+def free_run(params: RobotParams, data: IdentData, starts: np.ndarray | int,
+             length: int | None = None, n_sub: int | None = None,
+             fw: np.ndarray | None = None, hold: str = "zoh"
              ) -> tuple[np.ndarray, np.ndarray]:
-    """Simulate ``params`` with the torques of ``data`` from sample ``start`` on.
+    """Simulate ``params`` with the torques of ``data`` from each sample of ``starts`` on.
 
-    The initial state comes from the SG-smoothed encoder speeds and pose at ``start``.
+    The initial state of each run comes from the SG-smoothed encoder speeds and pose at its
+    start; the runs are simulated in one batch.
 
     Parameters
     ----------
@@ -90,8 +103,10 @@ def free_run(params: RobotParams, data: IdentData, start: int,
         The model to run.
     data : IdentData
         The validation data.
-    start : int
-        First sample of the free run.
+    starts : int or ndarray of int, shape (S,)
+        First sample of each free run.
+    length : int, optional
+        Samples per run (default: from the single start to the end of ``data``).
     n_sub : int, optional
         RK4 substeps per log step (default: :func:`~identification.output_error.substeps`).
     fw : ndarray, shape (N,), optional
@@ -102,40 +117,67 @@ def free_run(params: RobotParams, data: IdentData, start: int,
 
     Returns
     -------
-    simulated, measured : ndarray, shape (N - start, 7)
-        In CHANNELS order; the measured wheel speeds are the SG estimates from the encoders,
-        the measured pose is the logged one.
+    simulated, measured : ndarray, shape (S * length, 7)
+        In CHANNELS order, the runs one after the other; the measured wheel speeds are the
+        SG estimates from the encoders, the measured pose is the logged one.
     """
+    starts = np.atleast_1d(np.asarray(starts, dtype=int))
+    length = length or data.n - int(starts[0])
+    idx = starts[:, None] + np.arange(length)[None, :]                       # (S, L)
     window = sg_window(data.dt)
     w_meas = sg(data.theta, data.dt, window, 1)
     pose_s = sg(data.pose, data.dt, window, 0)
-    u0 = w_meas[start] @ body_jacobian(params.r, params.a).T
+    u0 = w_meas[starts] @ body_jacobian(params.r, params.a).T                # (S, 3)
     values = default_values(params)
     if n_sub is None:
         n_sub = substeps(data.dt, dict(zip(PARAM_NAMES, values, strict=True)), params)
     sim = BodySimulator(params)
     fw_steps = None
     if fw is not None:
-        fw_steps = (0.5 * (fw[start:-1] + fw[start + 1:]))[:, None]
-    tau_end = data.tau[start + 1:, :, None] if hold == "foh" else None
-    states = sim.simulate(values[None], u0[:, None, None], data.tau[start:-1, :, None],
-                          data.dt, n_sub, fw_steps, tau_end)[:, :, 0, 0]  # (N, 9)
+        fw_steps = (0.5 * (fw[idx[:, :-1]] + fw[idx[:, 1:]])).T                # (L-1, S)
+    tau = np.transpose(data.tau[idx[:, :-1]], (1, 2, 0))                      # (L-1, 4, S)
+    tau_end = np.transpose(data.tau[idx[:, 1:]], (1, 2, 0)) if hold == "foh" else None
+    states = sim.simulate(values[None], u0.T[:, None, :], tau, data.dt, n_sub, fw_steps,
+                          tau_end)[:, :, 0, :]                                # (L, 9, S)
+    states = np.transpose(states, (2, 0, 1)).reshape(-1, 9)                   # (S L, 9)
+    first = np.repeat(starts, length)
     w_sim = states[:, 0:3] @ sim.dynamics.f0_r.T
-    phi0 = pose_s[start, 2]
+    phi0 = pose_s[first, 2]
     c, s = np.cos(phi0), np.sin(phi0)
-    x = pose_s[start, 0] + c * states[:, 6] - s * states[:, 7]
-    y = pose_s[start, 1] + s * states[:, 6] + c * states[:, 7]
+    x = pose_s[first, 0] + c * states[:, 6] - s * states[:, 7]
+    y = pose_s[first, 1] + s * states[:, 6] + c * states[:, 7]
     phi = phi0 + states[:, 8]
     simulated = np.column_stack([w_sim, x, y, phi])
-    measured = np.column_stack([w_meas[start:], data.pose[start:]])
+    measured = np.column_stack([w_meas[idx.ravel()], data.pose[idx.ravel()]])
     return simulated, measured
+
+
+def windows(data: IdentData) -> tuple[np.ndarray, int]:
+    """Starts and length of the free runs on ``data`` (module docstring).
+
+    Parameters
+    ----------
+    data : IdentData
+        The validation data.
+
+    Returns
+    -------
+    starts : ndarray of int, shape (S,)
+        First sample of each run: half an SG window in for one run over all of ``data``,
+        else MAX_WINDOWS spread evenly.
+    length : int
+        Samples per run.
+    """
+    start = sg_window(data.dt) // 2
+    if (data.n - start) * data.dt <= MAX_FREE_RUN_S:
+        return np.array([start]), data.n - start
+    length = int(round(WINDOW_S / data.dt))
+    return np.linspace(start, data.n - length, MAX_WINDOWS).round().astype(int), length
 
 
 def validate(params: RobotParams, data: IdentData, description: str,
              fw: np.ndarray | None = None, hold: str = "zoh") -> ValidationResult:
     """Free-run fit of ``params`` on ``data`` (module docstring); fw, hold as for free_run.
-
-    The run starts half an SG window into ``data``.
 
     Parameters
     ----------
@@ -144,7 +186,8 @@ def validate(params: RobotParams, data: IdentData, description: str,
     data : IdentData
         The validation data.
     description : str
-        Which data it is (held-out tail or second log).
+        Which data it is (held-out tail or second log); the windows are added for longer
+        data.
     fw : ndarray, shape (N,), optional
         As for :func:`free_run`.
     hold : str
@@ -155,8 +198,12 @@ def validate(params: RobotParams, data: IdentData, description: str,
     ValidationResult
         The channels and their NRMSE fit.
     """
-    start = sg_window(data.dt) // 2
-    simulated, measured = free_run(params, data, start, fw=fw, hold=hold)
+    starts, length = windows(data)
+    simulated, measured = free_run(params, data, starts, length, fw=fw, hold=hold)
     fits = {name: nrmse(measured[:, i], simulated[:, i]) for i, name in enumerate(CHANNELS)}
-    return ValidationResult(description=description, time=data.time[start:],
-                            measured=measured, simulated=simulated, nrmse=fits)
+    if len(starts) > 1:
+        description += (f"; {len(starts)} free runs of {length * data.dt:g} s spread over "
+                        "it")
+    time = data.time[(starts[:, None] + np.arange(length)[None, :]).ravel()]
+    return ValidationResult(description=description, time=time, measured=measured,
+                            simulated=simulated, nrmse=fits)

@@ -203,7 +203,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
                       validation_log=Path(args.validation) if args.validation else None,
                       time_unit=args.time_unit, angle_unit=args.angle_unit,
                       friction=args.friction, input_hold=args.input_hold,
-                      topics=topics)
+                      topics=topics, progress=not args.quiet)
     write_results(result, out)
     print(format_table(result))
     print(f"wrote {out} and {out.with_suffix('.toml')}")
@@ -390,6 +390,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how the logged torques act between samples: zoh held (default, "
                    "the co-simulation's and most drives'), foh linear (samples of a "
                    "continuous torque)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (shown on stderr "
+                   "for logs of 50000 samples or more)")
     p.set_defaults(func=cmd_identify)
 
     def export_args(p: argparse.ArgumentParser, suffix: str) -> None:

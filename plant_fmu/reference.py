@@ -347,10 +347,31 @@ class Friction:
             Wheel i, parameter j < 4: ``tanh(w_i / w_eps)`` where ``i == j``, zero
             elsewhere; parameter 4 (``fs``): ``exp(-(w_i / w_s)^2) tanh(w_i / w_eps)``.
         """
+        basis = Friction.feedforward_basis(w, w_eps, w_s)
+        return np.concatenate([basis[..., :1] * np.eye(4), basis[..., 1:]], axis=-1)
+
+    @staticmethod
+    def feedforward_basis(w: np.ndarray, w_eps: float, w_s: float) -> np.ndarray:
+        """The two functions of one wheel's speed that :meth:`feedforward_regressors` holds.
+
+        Parameters
+        ----------
+        w : ndarray, shape (..., 4)
+            Wheel speeds [rad/s].
+        w_eps : float
+            Speed scale of the smooth sign [rad/s].
+        w_s : float
+            Stribeck speed [rad/s].
+
+        Returns
+        -------
+        ndarray, shape (..., 4, 2)
+            Per wheel ``tanh(w_i / w_eps)`` (the ``fc_i`` column) and
+            ``exp(-(w_i / w_s)^2) tanh(w_i / w_eps)`` (the ``fs`` column).
+        """
         w = np.asarray(w)
         s = np.tanh(w / w_eps)
-        stribeck = np.exp(-(w / w_s) ** 2) * s
-        return np.concatenate([s[..., :, None] * np.eye(4), stribeck[..., :, None]], axis=-1)
+        return np.stack([s, np.exp(-(w / w_s) ** 2) * s], axis=-1)
 
 
 class BodyDynamics:
