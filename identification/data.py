@@ -175,7 +175,9 @@ def load_log(path: str | Path, columns: Mapping[str, str] | None = None, *,
     """
     path = Path(path)
     try:
-        frame = pd.read_csv(path)
+        # only the columns used: a 1e6-row log.csv has some 35 (docs/design.md §6.10)
+        wanted = {*REQUIRED_COLUMNS, *(columns or {})}
+        frame = pd.read_csv(path, usecols=lambda name: name in wanted)
     except FileNotFoundError:
         raise IdentificationError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError, pd.errors.ParserError,

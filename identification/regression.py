@@ -127,9 +127,40 @@ def _windows(x: np.ndarray, weights: np.ndarray, count: int, step: int = 1) -> n
     return out
 
 
+CHUNK_SAMPLES = 50_000
+"""Samples per piece in which :func:`build_regressor` builds the rows of a long log."""
+
+
 def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
                     window: int | None = None, fine: int = 8,
                     fw: np.ndarray | None = None, hold: str = "zoh") -> Regressor:
+    """The rows of :func:`_rows` for a log of any length, built CHUNK_SAMPLES at a time.
+
+    Each piece is extended by two half windows on each side, so its rows use only
+    derivative estimates from the interior of the piece and equal those built from the whole
+    log; the working memory is that of one piece (docs/design.md §6.10). Parameters, return
+    value and errors as for :func:`_rows`.
+    """
+    window = window or sg_window(dt)
+    n, half = len(theta), window // 2
+    if n <= CHUNK_SAMPLES + 4 * half:
+        return _rows(theta, tau, dt, geometry, window, fine, fw, hold)
+    parts = []
+    for s0 in range(half, n - half, CHUNK_SAMPLES):
+        s1 = min(s0 + CHUNK_SAMPLES, n - half)
+        a, b = max(0, s0 - 2 * half), min(n, s1 + 2 * half)
+        reg = _rows(theta[a:b], tau[a:b], dt, geometry, window, fine,
+                    None if fw is None else fw[a:b], hold)
+        keep = (reg.samples + a >= s0) & (reg.samples + a < s1)
+        parts.append((reg.A.reshape(-1, 3, reg.A.shape[1])[keep],
+                      reg.b.reshape(-1, 3)[keep], reg.samples[keep] + a))
+    A, rhs, samples = (np.concatenate(x) for x in zip(*parts, strict=True))
+    return Regressor(A=A.reshape(-1, A.shape[2]), b=rhs.reshape(-1), samples=samples)
+
+
+def _rows(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
+          window: int | None = None, fine: int = 8,
+          fw: np.ndarray | None = None, hold: str = "zoh") -> Regressor:
     """The body-frame rows of docs/design.md §6 at every sample a full window from the ends.
 
     Consistent filtering: the SG second derivative of the encoder angles is exactly the
@@ -317,7 +348,7 @@ def collinearity(As: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     weak : ndarray, shape (p,)
         Right singular vector of the smallest singular value.
     """
-    _, s, vt = np.linalg.svd(_reduce(As), full_matrices=False)
+    _, s, vt = np.linalg.svd(_factor(As), full_matrices=False)
     with np.errstate(divide="ignore"):
         inv_s2 = np.where(s > 0, 1.0 / s**2, np.inf)
     vif = (vt.T**2) @ inv_s2
@@ -356,18 +387,52 @@ def hac_covariance(As: np.ndarray, e: np.ndarray, rows_per_sample: int, lag: int
     return bread @ meat @ bread * n / max(n - p, 1)
 
 
-def _reduce(a: np.ndarray) -> np.ndarray:
-    """The triangular factor R of ``a = Q R`` (a tall matrix; ``a`` itself when not tall):
-    it has the singular values and right singular vectors of ``a`` and ``||a x|| = ||R x||``,
-    so the fits below cost one pass over the rows (linear in the log's length)."""
-    return np.linalg.qr(a, mode="r") if a.shape[0] > a.shape[1] else a
+ROW_BLOCK = 200_000
+"""Rows per block of the triangular factorizations (bounds their working memory)."""
 
 
-def _solve(As: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``argmin ||As z - b||, z >= 0``, solved on the triangular factor of ``[As b]``."""
-    p = As.shape[1]
-    r = _reduce(np.column_stack([As, b]))
-    return lsq_linear(r[:p, :p], r[:p, p], bounds=(0.0, np.inf), method="bvls",
+def _factor(A: np.ndarray, cols: np.ndarray | None = None, weights: np.ndarray | None = None,
+            b: np.ndarray | None = None) -> np.ndarray:
+    """The triangular factor R of ``M = Q R``, ``M = diag(weights) [A[:, cols] b]``.
+
+    R has the singular values and right singular vectors of M and ``||M x|| = ||R x||``
+    (its column norms are M's), so the fits below cost one pass over the rows, block by
+    block of ROW_BLOCK rows (linear in the log's length, bounded working memory).
+
+    Parameters
+    ----------
+    A : ndarray, shape (rows, p)
+        The matrix.
+    cols : ndarray of int, optional
+        Its columns used (default: all).
+    weights : ndarray, shape (rows,), optional
+        Row weights (default: 1).
+    b : ndarray, shape (rows,), optional
+        A last column.
+
+    Returns
+    -------
+    ndarray, shape (k, k) (or (rows, k) when rows <= k)
+        R, k the number of columns of M.
+    """
+    r = None
+    for i in range(0, len(A), ROW_BLOCK):
+        blk = A[i: i + ROW_BLOCK] if cols is None else A[i: i + ROW_BLOCK, cols]
+        if b is not None:
+            blk = np.column_stack([blk, b[i: i + ROW_BLOCK]])
+        if weights is not None:
+            blk = blk * weights[i: i + ROW_BLOCK, None]
+        if r is not None:
+            blk = np.vstack([r, blk])
+        r = np.linalg.qr(blk, mode="r") if blk.shape[0] > blk.shape[1] else blk
+    return r
+
+
+def _solve(r: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``argmin ||As z - b||, z >= 0`` from the factor ``r`` of ``[Aw b]``, ``As = Aw /
+    scale``."""
+    p = len(scale)
+    return lsq_linear(r[:p, :p] / scale, r[:p, p], bounds=(0.0, np.inf), method="bvls",
                       tol=1e-12).x
 
 
@@ -438,9 +503,9 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
         # the columns in the weakest direction, the one first in HOLD_ORDER
         while True:
             idx = np.flatnonzero(estimated)
-            Aw = A[:, idx] * weights[:, None]
-            scale = np.linalg.norm(Aw, axis=0)
-            cond, v, weak = collinearity(Aw / scale)
+            rw = _factor(A, idx, weights)
+            scale = np.linalg.norm(rw, axis=0)
+            cond, v, weak = collinearity(rw / scale)
             if v.max() <= VIF_MAX or len(idx) == 1:
                 break
             involved = {PARAM_NAMES[idx[i]] for i in
@@ -448,8 +513,8 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
             name = next(n for n in HOLD_ORDER if n in involved)
             j = PARAM_NAMES.index(name)
             rest = idx[idx != j]
-            Ar = A[:, rest] * weights[:, None]
-            _, v_rest, _ = collinearity(Ar / np.linalg.norm(Ar, axis=0))
+            rr = _factor(A, rest, weights)
+            _, v_rest, _ = collinearity(rr / np.linalg.norm(rr, axis=0))
             before = dict(zip(idx, v, strict=True))
             partners = [PARAM_NAMES[k] for k, vk in zip(rest, v_rest, strict=True)
                         if before[k] > VIF_MAX >= vk]
@@ -462,10 +527,10 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
                 confounded.setdefault(PARAM_NAMES.index(p), name)
         idx = np.flatnonzero(estimated)
         rhs = b - A[:, ~estimated] @ values[~estimated]
-        Aw = A[:, idx] * weights[:, None]
-        scale = np.linalg.norm(Aw, axis=0)
-        As = Aw / scale
-        z = _solve(As, rhs * weights)
+        r = _factor(A, idx, weights, rhs)
+        scale = np.linalg.norm(r[:, :-1], axis=0)
+        solve_weights = weights            # the row weights of this solve (As below)
+        z = _solve(r, scale)
         sol = np.zeros(len(PARAM_NAMES))
         sol[idx] = z / scale
         e = rhs - A[:, idx] @ sol[idx]
@@ -479,7 +544,7 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
     vif[idx] = v
     values[idx] = sol[idx]
     ew = (rhs - A[:, idx] @ sol[idx]) * weights
-    cov_z = hac_covariance(As, ew, 3, lag)
+    cov_z = hac_covariance(A[:, idx] * (solve_weights[:, None] / scale), ew, 3, lag)
     cov = np.zeros((len(PARAM_NAMES),) * 2)
     cov[np.ix_(idx, idx)] = cov_z / np.outer(scale, scale)
     half = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
