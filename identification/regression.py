@@ -378,7 +378,8 @@ def hac_covariance(As: np.ndarray, e: np.ndarray, rows_per_sample: int, lag: int
     """
     n = len(e) // rows_per_sample
     p = As.shape[1]
-    g = (As * e[:, None]).reshape(n, rows_per_sample, p).sum(axis=1)
+    g = np.einsum("nkp,nk->np", As.reshape(n, rows_per_sample, p),
+                  e.reshape(n, rows_per_sample))
     meat = g.T @ g
     for lag_k in range(1, min(lag, n - 1) + 1):
         gamma = g[lag_k:].T @ g[:-lag_k]
@@ -391,48 +392,45 @@ ROW_BLOCK = 200_000
 """Rows per block of the triangular factorizations (bounds their working memory)."""
 
 
-def _factor(A: np.ndarray, cols: np.ndarray | None = None, weights: np.ndarray | None = None,
-            b: np.ndarray | None = None) -> np.ndarray:
-    """The triangular factor R of ``M = Q R``, ``M = diag(weights) [A[:, cols] b]``.
+def _factor(M: np.ndarray, rows: np.ndarray | None = None,
+            last: np.ndarray | None = None) -> np.ndarray:
+    """The triangular factor R of ``M[rows] = Q R``, computed ROW_BLOCK rows at a time.
 
-    R has the singular values and right singular vectors of M and ``||M x|| = ||R x||``
-    (its column norms are M's), so the fits below cost one pass over the rows, block by
-    block of ROW_BLOCK rows (linear in the log's length, bounded working memory).
+    R has the singular values and right singular vectors of ``M[rows]``, its column norms
+    and ``||M[rows] x|| = ||R x||`` for every x: the fits below work on it, so they cost one
+    pass over the rows (linear in the log's length, with bounded working memory).
 
     Parameters
     ----------
-    A : ndarray, shape (rows, p)
+    M : ndarray, shape (n, k)
         The matrix.
-    cols : ndarray of int, optional
-        Its columns used (default: all).
-    weights : ndarray, shape (rows,), optional
-        Row weights (default: 1).
-    b : ndarray, shape (rows,), optional
-        A last column.
+    rows : ndarray of bool, shape (n,), optional
+        The rows used (default: all).
+    last : ndarray, shape (n,), optional
+        A column appended to M (block by block, so ``[M last]`` is never formed whole).
 
     Returns
     -------
-    ndarray, shape (k, k) (or (rows, k) when rows <= k)
-        R, k the number of columns of M.
+    ndarray, shape (k, k) (or (n, k) with n <= k rows)
+        R (k counts ``last``).
     """
-    r = None
-    for i in range(0, len(A), ROW_BLOCK):
-        blk = A[i: i + ROW_BLOCK] if cols is None else A[i: i + ROW_BLOCK, cols]
-        if b is not None:
-            blk = np.column_stack([blk, b[i: i + ROW_BLOCK]])
-        if weights is not None:
-            blk = blk * weights[i: i + ROW_BLOCK, None]
-        if r is not None:
-            blk = np.vstack([r, blk])
+    r = np.zeros((0, M.shape[1] + (last is not None)))
+    for i in range(0, len(M), ROW_BLOCK):
+        blk = M[i: i + ROW_BLOCK]
+        if last is not None:
+            blk = np.column_stack([blk, last[i: i + ROW_BLOCK]])
+        if rows is not None:
+            blk = blk[rows[i: i + ROW_BLOCK]]
+        blk = np.vstack([r, blk])
         r = np.linalg.qr(blk, mode="r") if blk.shape[0] > blk.shape[1] else blk
     return r
 
 
 def _solve(r: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """``argmin ||As z - b||, z >= 0`` from the factor ``r`` of ``[Aw b]``, ``As = Aw /
-    scale``."""
+    """``argmin ||As z - b||, z >= 0`` from ``r`` with ``||r [x; -1]|| = ||Aw x - b||`` (a
+    factor of ``[Aw b]``), ``As = Aw / scale``."""
     p = len(scale)
-    return lsq_linear(r[:p, :p] / scale, r[:p, p], bounds=(0.0, np.inf), method="bvls",
+    return lsq_linear(r[:, :p] / scale, r[:, p], bounds=(0.0, np.inf), method="bvls",
                       tol=1e-12).x
 
 
@@ -485,7 +483,7 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
         estimated[j] = False
         reasons[name] = "fixed at a known value"
     confounded: dict[int, str] = {}
-    colnorm = np.linalg.norm(A, axis=0)
+    colnorm = np.sqrt(np.einsum("ij,ij->j", A, A))        # (no n x p temporaries)
     for j in np.flatnonzero(estimated):
         if colnorm[j] * max(defaults[j], 1e-12) < EXCITATION_MIN * bnorm:
             estimated[j] = False
@@ -496,6 +494,21 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
         raise IdentificationError(f"{source}: no excitation: no parameter appears in the data")
     row_kind = np.tile([0, 0, 1], n_rows // 3)
     weights = np.ones(n_rows)
+    # [A b] of each row type as a small factor: every weighted fit on columns of A and a
+    # right-hand side b - A x_held below is a product of these (docs/design.md §6.10)
+    factors = [_factor(A, row_kind == k, b) for k in (0, 1)]
+    row_weights = (1.0, 1.0)
+    ab_cols = A.shape[1] + 1
+
+    def weighted(cols: np.ndarray, rhs_of: np.ndarray | None = None) -> np.ndarray:
+        """A factor of ``W A[:, cols]`` (and of ``W (b - A x)`` last, x = ``rhs_of`` where
+        not estimated): ``||factor z|| = ||W [A[:, cols] rhs] z||``."""
+        t = np.zeros((ab_cols, len(cols) + (rhs_of is not None)))
+        t[cols, np.arange(len(cols))] = 1.0
+        if rhs_of is not None:
+            t[:-1, -1] = np.where(estimated, 0.0, -rhs_of)
+            t[-1, -1] = 1.0
+        return np.vstack([w * f for w, f in zip(row_weights, factors, strict=True)]) @ t
     cond = 1.0
     sol = np.zeros(len(PARAM_NAMES))
     for _pass in range(2):
@@ -503,7 +516,7 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
         # the columns in the weakest direction, the one first in HOLD_ORDER
         while True:
             idx = np.flatnonzero(estimated)
-            rw = _factor(A, idx, weights)
+            rw = weighted(idx)
             scale = np.linalg.norm(rw, axis=0)
             cond, v, weak = collinearity(rw / scale)
             if v.max() <= VIF_MAX or len(idx) == 1:
@@ -513,7 +526,7 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
             name = next(n for n in HOLD_ORDER if n in involved)
             j = PARAM_NAMES.index(name)
             rest = idx[idx != j]
-            rr = _factor(A, rest, weights)
+            rr = weighted(rest)
             _, v_rest, _ = collinearity(rr / np.linalg.norm(rr, axis=0))
             before = dict(zip(idx, v, strict=True))
             partners = [PARAM_NAMES[k] for k, vk in zip(rest, v_rest, strict=True)
@@ -526,25 +539,28 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
             for p in partners:
                 confounded.setdefault(PARAM_NAMES.index(p), name)
         idx = np.flatnonzero(estimated)
-        rhs = b - A[:, ~estimated] @ values[~estimated]
-        r = _factor(A, idx, weights, rhs)
+        rhs = b - A @ np.where(estimated, 0.0, values)
+        r = weighted(idx, values)
         scale = np.linalg.norm(r[:, :-1], axis=0)
         solve_weights = weights            # the row weights of this solve (As below)
         z = _solve(r, scale)
         sol = np.zeros(len(PARAM_NAMES))
         sol[idx] = z / scale
-        e = rhs - A[:, idx] @ sol[idx]
+        e = rhs - A @ sol
         sig_t = float(np.sqrt(np.mean(e[row_kind == 0] ** 2)))
         sig_r = float(np.sqrt(np.mean(e[row_kind == 1] ** 2)))
         # a row type fitted (almost) exactly, e.g. the yaw rows of a log without rotation,
         # must not swamp the other: weights differ by at most a factor 10
         floor = max(0.1 * max(sig_t, sig_r), 1e-12 * bnorm / np.sqrt(n_rows))
-        weights = np.where(row_kind == 0, 1.0 / max(sig_t, floor), 1.0 / max(sig_r, floor))
+        row_weights = (1.0 / max(sig_t, floor), 1.0 / max(sig_r, floor))
+        weights = np.where(row_kind == 0, *row_weights)
     vif = np.full(len(PARAM_NAMES), np.nan)
     vif[idx] = v
     values[idx] = sol[idx]
-    ew = (rhs - A[:, idx] @ sol[idx]) * weights
-    cov_z = hac_covariance(A[:, idx] * (solve_weights[:, None] / scale), ew, 3, lag)
+    ew = (rhs - A @ sol) * weights
+    As = A[:, idx]
+    As *= solve_weights[:, None] / scale
+    cov_z = hac_covariance(As, ew, 3, lag)
     cov = np.zeros((len(PARAM_NAMES),) * 2)
     cov[np.ix_(idx, idx)] = cov_z / np.outer(scale, scale)
     half = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
