@@ -351,9 +351,11 @@ def identify_data(data: IdentData, *, fix: Mapping[str, float] | None = None,
 
     bar = _Progress(progress and data.n >= PROGRESS_MIN_SAMPLES)
     try:
-        return _stages(data, fit, val, note, fixed, geometry, hold, refine, friction, bar)
+        result = _stages(data, fit, val, note, fixed, geometry, hold, refine, friction, bar)
+        bar.finish()
+        return result
     finally:
-        bar.close()
+        bar.bar.close()
 
 
 class _Progress:
@@ -371,10 +373,9 @@ class _Progress:
         self.started = True
         self.bar.set_description_str(f"identify: {name}")
 
-    def close(self) -> None:
-        """Complete the bar (stages not run count as done) and close it."""
+    def finish(self) -> None:
+        """Complete the bar (stages not run count as done)."""
         self.bar.update(self.bar.total - self.bar.n)
-        self.bar.close()
 
 
 def _stages(data: IdentData, fit: IdentData, val: IdentData | None, note: str,

@@ -22,7 +22,8 @@ numpy over segments and over the parameter perturbations of a finite-difference 
 Segments. Over a long horizon the pose drifts and the fit becomes ill-conditioned and
 non-convex, so the fitted part of the log is cut into segments of about ``SEGMENT_S = 2 s``
 (shorter segments lose information: the intervals widen quickly below 2 s), each
-re-initialized. A segment starts, within the first eighth of its piece of the log, where the
+re-initialized; of more than MAX_SEGMENTS pieces (a long log) that many, spread evenly, are
+fitted. A segment starts, within the first eighth of its piece of the log, where the
 slowest wheel is fastest (a start on the stiff Coulomb region w ~ 0 has an initial velocity
 the outputs hardly see). Nuisance parameters per segment are eliminated by projection
 (variable projection): the initial body velocity ``u0`` (3 per segment; the SG estimate is
@@ -74,7 +75,7 @@ SEGMENT_S = 2.0
 MAX_SEGMENTS = 32
 """Most segments fitted: a longer log is cut into pieces as usual and this many, spread
 evenly over it, are used (``segments`` of ``segments_available`` in the JSON report), so the
-fit's cost and memory do not grow with the log's length (docs/design.md §6.6)."""
+fit's cost and memory do not grow with the log's length (docs/design.md §6.10)."""
 TYPICAL_SCALE = {"m": 1.0, "Jz": 0.1, "Jw": 1e-3, "D_theta": 1e-3}
 """Smallest scale of each parameter for steps and finite differences (1e-2 for the others,
 the friction torques [N m])."""

@@ -145,17 +145,18 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     n, half = len(theta), window // 2
     if n <= CHUNK_SAMPLES + 4 * half:
         return _rows(theta, tau, dt, geometry, window, fine, fw, hold)
-    parts = []
+    samples = np.arange(half, n - half)
+    A = np.empty((len(samples), 3, len(PARAM_NAMES)))
+    rhs = np.empty((len(samples), 3))
     for s0 in range(half, n - half, CHUNK_SAMPLES):
         s1 = min(s0 + CHUNK_SAMPLES, n - half)
         a, b = max(0, s0 - 2 * half), min(n, s1 + 2 * half)
         reg = _rows(theta[a:b], tau[a:b], dt, geometry, window, fine,
                     None if fw is None else fw[a:b], hold)
         keep = (reg.samples + a >= s0) & (reg.samples + a < s1)
-        parts.append((reg.A.reshape(-1, 3, reg.A.shape[1])[keep],
-                      reg.b.reshape(-1, 3)[keep], reg.samples[keep] + a))
-    A, rhs, samples = (np.concatenate(x) for x in zip(*parts, strict=True))
-    return Regressor(A=A.reshape(-1, A.shape[2]), b=rhs.reshape(-1), samples=samples)
+        A[s0 - half: s1 - half] = reg.A.reshape(-1, 3, len(PARAM_NAMES))[keep]
+        rhs[s0 - half: s1 - half] = reg.b.reshape(-1, 3)[keep]
+    return Regressor(A=A.reshape(-1, len(PARAM_NAMES)), b=rhs.reshape(-1), samples=samples)
 
 
 def _rows(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,

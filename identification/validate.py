@@ -14,7 +14,7 @@ accumulates every error of the free run and is the stricter test.
 Bounded cost. The free run is a loop over the log steps, so validation data longer than
 MAX_FREE_RUN_S is validated on MAX_WINDOWS free runs of WINDOW_S each, spread evenly over
 it and simulated in one batch (each started like the single run); the fit is over the
-windows one after the other (docs/design.md §6.7).
+windows one after the other (docs/design.md §6.10).
 """
 
 from __future__ import annotations
