@@ -357,18 +357,16 @@ def collinearity(As: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     return cond, vif, vt[-1]
 
 
-def hac_covariance(As: np.ndarray, e: np.ndarray, rows_per_sample: int, lag: int
-                   ) -> np.ndarray:
-    """Newey-West covariance of LS coefficients for rows grouped by sample (Bartlett lag).
+def hac_covariance(scores: np.ndarray, gram: np.ndarray, lag: int) -> np.ndarray:
+    """Newey-West covariance of LS coefficients from per-sample scores (Bartlett lag).
 
     Parameters
     ----------
-    As : ndarray, shape (rows, p)
-        Regressor of the least-squares problem.
-    e : ndarray, shape (rows,)
-        Residuals at the solution.
-    rows_per_sample : int
-        Consecutive rows that belong to one sample (summed before the lags).
+    scores : ndarray, shape (n, p)
+        Per sample, ``As_t^T e_t`` summed over the rows of the sample (regressor As,
+        residuals e at the solution).
+    gram : ndarray, shape (p, p)
+        ``As^T As``.
     lag : int
         Bartlett lag in samples.
 
@@ -377,15 +375,13 @@ def hac_covariance(As: np.ndarray, e: np.ndarray, rows_per_sample: int, lag: int
     ndarray, shape (p, p)
         Sandwich covariance, with the small-sample factor ``n / (n - p)``.
     """
-    n = len(e) // rows_per_sample
-    p = As.shape[1]
-    g = np.einsum("nkp,nk->np", As.reshape(n, rows_per_sample, p),
-                  e.reshape(n, rows_per_sample))
+    n, p = scores.shape
+    g = scores
     meat = g.T @ g
     for lag_k in range(1, min(lag, n - 1) + 1):
         gamma = g[lag_k:].T @ g[:-lag_k]
         meat += (1.0 - lag_k / (lag + 1.0)) * (gamma + gamma.T)
-    bread = np.linalg.pinv(As.T @ As)
+    bread = np.linalg.pinv(gram)
     return bread @ meat @ bread * n / max(n - p, 1)
 
 
@@ -544,6 +540,8 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
         r = weighted(idx, values)
         scale = np.linalg.norm(r[:, :-1], axis=0)
         solve_weights = weights            # the row weights of this solve (As below)
+        rs = r[:, :-1] / scale                 # a factor of As
+        gram = rs.T @ rs
         z = _solve(r, scale)
         sol = np.zeros(len(PARAM_NAMES))
         sol[idx] = z / scale
@@ -559,9 +557,10 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
     vif[idx] = v
     values[idx] = sol[idx]
     ew = (rhs - A @ sol) * weights
-    As = A[:, idx]
-    As *= solve_weights[:, None] / scale
-    cov_z = hac_covariance(As, ew, 3, lag)
+    # scores of As = W A[:, idx] / scale (W the weights of the solve) without forming As
+    scores = np.einsum("nkp,nk->np", A.reshape(-1, 3, A.shape[1]),
+                       (ew * solve_weights).reshape(-1, 3))[:, idx] / scale
+    cov_z = hac_covariance(scores, gram, lag)
     cov = np.zeros((len(PARAM_NAMES),) * 2)
     cov[np.ix_(idx, idx)] = cov_z / np.outer(scale, scale)
     half = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
