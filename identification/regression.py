@@ -44,7 +44,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 from scipy.optimize import lsq_linear
 
 from identification.data import IdentificationError
@@ -104,14 +103,65 @@ class Regressor:
     samples: np.ndarray
 
 
-def _windows(x: np.ndarray, length: int, count: int, step: int = 1) -> np.ndarray:
-    """(count, ..., length) sliding windows of x along axis 0 (a view)."""
-    return sliding_window_view(x, length, axis=0)[: count * step: step]
+def _windows(x: np.ndarray, weights: np.ndarray, count: int, step: int = 1) -> np.ndarray:
+    """Weighted sums over sliding windows along axis 0: ``out[c] = sum_l weights[l]
+    x[c step + l]`` (count, ...).
+
+    One pass per weight over a contiguous slice of x, so the memory is that of x and the
+    result: a matrix product on a strided window view would copy every window, i.e.
+    ``len(weights)`` times the data.
+    """
+    blocks = -(-len(weights) // step)
+    padded = np.zeros(blocks * step)
+    padded[: len(weights)] = weights
+    rows = (count + blocks - 1) * step
+    if len(x) < rows:                    # the missing samples only meet zero weights
+        x = np.concatenate([x, np.zeros((rows - len(x), *x.shape[1:]))])
+    # phase-major copy: xt[p, k] = x[k step + p], so each weight meets a contiguous slice
+    xt = np.ascontiguousarray(np.moveaxis(x[:rows].reshape(-1, step, *x.shape[1:]), 1, 0))
+    out = np.zeros((count, *x.shape[1:]))
+    for lag, wl in enumerate(padded):
+        if wl != 0.0:
+            q, p = divmod(lag, step)
+            out += wl * xt[p, q: q + count]
+    return out
+
+
+CHUNK_SAMPLES = 50_000
+"""Samples per piece in which :func:`build_regressor` builds the rows of a long log."""
 
 
 def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
                     window: int | None = None, fine: int = 8,
                     fw: np.ndarray | None = None, hold: str = "zoh") -> Regressor:
+    """The rows of :func:`_rows` for a log of any length, built CHUNK_SAMPLES at a time.
+
+    Each piece is extended by two half windows on each side, so its rows use only
+    derivative estimates from the interior of the piece and equal those built from the whole
+    log; the working memory is that of one piece (docs/design.md §6.10). Parameters, return
+    value and errors as for :func:`_rows`.
+    """
+    window = window or sg_window(dt)
+    n, half = len(theta), window // 2
+    if n <= CHUNK_SAMPLES + 4 * half:
+        return _rows(theta, tau, dt, geometry, window, fine, fw, hold)
+    samples = np.arange(half, n - half)
+    A = np.empty((len(samples), 3, len(PARAM_NAMES)))
+    rhs = np.empty((len(samples), 3))
+    for s0 in range(half, n - half, CHUNK_SAMPLES):
+        s1 = min(s0 + CHUNK_SAMPLES, n - half)
+        a, b = max(0, s0 - 2 * half), min(n, s1 + 2 * half)
+        reg = _rows(theta[a:b], tau[a:b], dt, geometry, window, fine,
+                    None if fw is None else fw[a:b], hold)
+        keep = (reg.samples + a >= s0) & (reg.samples + a < s1)
+        A[s0 - half: s1 - half] = reg.A.reshape(-1, 3, len(PARAM_NAMES))[keep]
+        rhs[s0 - half: s1 - half] = reg.b.reshape(-1, 3)[keep]
+    return Regressor(A=A.reshape(-1, len(PARAM_NAMES)), b=rhs.reshape(-1), samples=samples)
+
+
+def _rows(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
+          window: int | None = None, fine: int = 8,
+          fw: np.ndarray | None = None, hold: str = "zoh") -> Regressor:
     """The body-frame rows of docs/design.md §6 at every sample a full window from the ends.
 
     Consistent filtering: the SG second derivative of the encoder angles is exactly the
@@ -182,20 +232,22 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     u = kin.u
     su = np.column_stack([-u[:, 1], u[:, 0]])                        # S u
     fw_s = np.zeros(n) if fw is None else np.asarray(fw, dtype=float)
-    cen = _windows((u[:, 2] + fw_s)[:, None] * su, window, count) @ w_smooth   # (count, 2)
-    cen_w = _windows(fw_s[:, None] * su, window, count) @ w_smooth
-    visc = _windows(theta, window, count) @ w_theta                  # (count, 4): int g w
+    cen = _windows((u[:, 2] + fw_s)[:, None] * su, w_smooth, count)   # (count, 2)
+    cen_w = _windows(fw_s[:, None] * su, w_smooth, count)
+    visc = _windows(theta, w_theta, count)                  # (count, 4): int g w
     if hold == "foh":                                                # int g tau
-        tq = _windows(tau, window, count) @ w_smooth                 # (count, 4)
+        tq = _windows(tau, w_smooth, count)                 # (count, 4)
     else:
-        tq = _windows(tau, window - 1, count) @ w_zoh
+        tq = _windows(tau, w_zoh, count)
     frac = np.arange(fine) / fine
     wf = (kin.w[:-1, None, :] + (kin.w[1:] - kin.w[:-1])[:, None, :] * frac[None, :, None])
     wf = np.concatenate([wf.reshape(-1, 4), kin.w[-1:]])
-    reg_f = Friction.feedforward_regressors(wf, geometry.w_eps, geometry.w_s)  # (fine, 4, K)
+    # the friction regressors are diagonal in the wheels: filter their two functions of w_i
+    basis = Friction.feedforward_basis(wf, geometry.w_eps, geometry.w_s)      # (fine n, 4, 2)
     offsets = np.arange(-half * fine, half * fine + 1) / fine
     g_f = np.interp(offsets, np.arange(-half, half + 1), g) * (dt / fine)
-    coul = _windows(reg_f, 2 * half * fine + 1, count, fine) @ g_f  # (count, 4, K)
+    fb = _windows(basis, g_f, count, fine)                                     # (count, 4, 2)
+    coul = np.concatenate([fb[..., :1] * np.eye(4), fb[..., 1:]], axis=-1)    # (count, 4, K)
 
     A = np.zeros((count, 3, len(PARAM_NAMES)))
     A[:, 0, 0] = acc[:, 0] + cen[:, 0]
@@ -297,7 +349,7 @@ def collinearity(As: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     weak : ndarray, shape (p,)
         Right singular vector of the smallest singular value.
     """
-    _, s, vt = np.linalg.svd(As, full_matrices=False)
+    _, s, vt = np.linalg.svd(_factor(As), full_matrices=False)
     with np.errstate(divide="ignore"):
         inv_s2 = np.where(s > 0, 1.0 / s**2, np.inf)
     vif = (vt.T**2) @ inv_s2
@@ -305,18 +357,16 @@ def collinearity(As: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     return cond, vif, vt[-1]
 
 
-def hac_covariance(As: np.ndarray, e: np.ndarray, rows_per_sample: int, lag: int
-                   ) -> np.ndarray:
-    """Newey-West covariance of LS coefficients for rows grouped by sample (Bartlett lag).
+def hac_covariance(scores: np.ndarray, gram: np.ndarray, lag: int) -> np.ndarray:
+    """Newey-West covariance of LS coefficients from per-sample scores (Bartlett lag).
 
     Parameters
     ----------
-    As : ndarray, shape (rows, p)
-        Regressor of the least-squares problem.
-    e : ndarray, shape (rows,)
-        Residuals at the solution.
-    rows_per_sample : int
-        Consecutive rows that belong to one sample (summed before the lags).
+    scores : ndarray, shape (n, p)
+        Per sample, ``As_t^T e_t`` summed over the rows of the sample (regressor As,
+        residuals e at the solution).
+    gram : ndarray, shape (p, p)
+        ``As^T As``.
     lag : int
         Bartlett lag in samples.
 
@@ -325,19 +375,60 @@ def hac_covariance(As: np.ndarray, e: np.ndarray, rows_per_sample: int, lag: int
     ndarray, shape (p, p)
         Sandwich covariance, with the small-sample factor ``n / (n - p)``.
     """
-    n = len(e) // rows_per_sample
-    p = As.shape[1]
-    g = (As * e[:, None]).reshape(n, rows_per_sample, p).sum(axis=1)
+    n, p = scores.shape
+    g = scores
     meat = g.T @ g
     for lag_k in range(1, min(lag, n - 1) + 1):
         gamma = g[lag_k:].T @ g[:-lag_k]
         meat += (1.0 - lag_k / (lag + 1.0)) * (gamma + gamma.T)
-    bread = np.linalg.pinv(As.T @ As)
+    bread = np.linalg.pinv(gram)
     return bread @ meat @ bread * n / max(n - p, 1)
 
 
-def _solve(As: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return lsq_linear(As, b, bounds=(0.0, np.inf), method="bvls", tol=1e-12).x
+ROW_BLOCK = 200_000
+"""Rows per block of the triangular factorizations (bounds their working memory)."""
+
+
+def _factor(M: np.ndarray, rows: np.ndarray | None = None,
+            last: np.ndarray | None = None) -> np.ndarray:
+    """The triangular factor R of ``M[rows] = Q R``, computed ROW_BLOCK rows at a time.
+
+    R has the singular values and right singular vectors of ``M[rows]``, its column norms
+    and ``||M[rows] x|| = ||R x||`` for every x: the fits below work on it, so they cost one
+    pass over the rows (linear in the log's length, with bounded working memory).
+
+    Parameters
+    ----------
+    M : ndarray, shape (n, k)
+        The matrix.
+    rows : ndarray of bool, shape (n,), optional
+        The rows used (default: all).
+    last : ndarray, shape (n,), optional
+        A column appended to M (block by block, so ``[M last]`` is never formed whole).
+
+    Returns
+    -------
+    ndarray, shape (k, k) (or (n, k) with n <= k rows)
+        R (k counts ``last``).
+    """
+    r = np.zeros((0, M.shape[1] + (last is not None)))
+    for i in range(0, len(M), ROW_BLOCK):
+        blk = M[i: i + ROW_BLOCK]
+        if last is not None:
+            blk = np.column_stack([blk, last[i: i + ROW_BLOCK]])
+        if rows is not None:
+            blk = blk[rows[i: i + ROW_BLOCK]]
+        blk = np.vstack([r, blk])
+        r = np.linalg.qr(blk, mode="r") if blk.shape[0] > blk.shape[1] else blk
+    return r
+
+
+def _solve(r: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``argmin ||As z - b||, z >= 0`` from ``r`` with ``||r [x; -1]|| = ||Aw x - b||`` (a
+    factor of ``[Aw b]``), ``As = Aw / scale``."""
+    p = len(scale)
+    return lsq_linear(r[:, :p] / scale, r[:, p], bounds=(0.0, np.inf), method="bvls",
+                      tol=1e-12).x
 
 
 def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
@@ -389,7 +480,7 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
         estimated[j] = False
         reasons[name] = "fixed at a known value"
     confounded: dict[int, str] = {}
-    colnorm = np.linalg.norm(A, axis=0)
+    colnorm = np.sqrt(np.einsum("ij,ij->j", A, A))        # (no n x p temporaries)
     for j in np.flatnonzero(estimated):
         if colnorm[j] * max(defaults[j], 1e-12) < EXCITATION_MIN * bnorm:
             estimated[j] = False
@@ -400,6 +491,21 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
         raise IdentificationError(f"{source}: no excitation: no parameter appears in the data")
     row_kind = np.tile([0, 0, 1], n_rows // 3)
     weights = np.ones(n_rows)
+    # [A b] of each row type as a small factor: every weighted fit on columns of A and a
+    # right-hand side b - A x_held below is a product of these (docs/design.md §6.10)
+    factors = [_factor(A, row_kind == k, b) for k in (0, 1)]
+    row_weights = (1.0, 1.0)
+    ab_cols = A.shape[1] + 1
+
+    def weighted(cols: np.ndarray, rhs_of: np.ndarray | None = None) -> np.ndarray:
+        """A factor of ``W A[:, cols]`` (and of ``W (b - A x)`` last, x = ``rhs_of`` where
+        not estimated): ``||factor z|| = ||W [A[:, cols] rhs] z||``."""
+        t = np.zeros((ab_cols, len(cols) + (rhs_of is not None)))
+        t[cols, np.arange(len(cols))] = 1.0
+        if rhs_of is not None:
+            t[:-1, -1] = np.where(estimated, 0.0, -rhs_of)
+            t[-1, -1] = 1.0
+        return np.vstack([w * f for w, f in zip(row_weights, factors, strict=True)]) @ t
     cond = 1.0
     sol = np.zeros(len(PARAM_NAMES))
     for _pass in range(2):
@@ -407,9 +513,9 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
         # the columns in the weakest direction, the one first in HOLD_ORDER
         while True:
             idx = np.flatnonzero(estimated)
-            Aw = A[:, idx] * weights[:, None]
-            scale = np.linalg.norm(Aw, axis=0)
-            cond, v, weak = collinearity(Aw / scale)
+            rw = weighted(idx)
+            scale = np.linalg.norm(rw, axis=0)
+            cond, v, weak = collinearity(rw / scale)
             if v.max() <= VIF_MAX or len(idx) == 1:
                 break
             involved = {PARAM_NAMES[idx[i]] for i in
@@ -417,8 +523,8 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
             name = next(n for n in HOLD_ORDER if n in involved)
             j = PARAM_NAMES.index(name)
             rest = idx[idx != j]
-            Ar = A[:, rest] * weights[:, None]
-            _, v_rest, _ = collinearity(Ar / np.linalg.norm(Ar, axis=0))
+            rr = weighted(rest)
+            _, v_rest, _ = collinearity(rr / np.linalg.norm(rr, axis=0))
             before = dict(zip(idx, v, strict=True))
             partners = [PARAM_NAMES[k] for k, vk in zip(rest, v_rest, strict=True)
                         if before[k] > VIF_MAX >= vk]
@@ -430,25 +536,31 @@ def fit_linear(reg: Regressor, *, fixed: Mapping[str, float] | None = None,
             for p in partners:
                 confounded.setdefault(PARAM_NAMES.index(p), name)
         idx = np.flatnonzero(estimated)
-        rhs = b - A[:, ~estimated] @ values[~estimated]
-        Aw = A[:, idx] * weights[:, None]
-        scale = np.linalg.norm(Aw, axis=0)
-        As = Aw / scale
-        z = _solve(As, rhs * weights)
+        rhs = b - A @ np.where(estimated, 0.0, values)
+        r = weighted(idx, values)
+        scale = np.linalg.norm(r[:, :-1], axis=0)
+        solve_weights = weights            # the row weights of this solve (As below)
+        rs = r[:, :-1] / scale                 # a factor of As
+        gram = rs.T @ rs
+        z = _solve(r, scale)
         sol = np.zeros(len(PARAM_NAMES))
         sol[idx] = z / scale
-        e = rhs - A[:, idx] @ sol[idx]
+        e = rhs - A @ sol
         sig_t = float(np.sqrt(np.mean(e[row_kind == 0] ** 2)))
         sig_r = float(np.sqrt(np.mean(e[row_kind == 1] ** 2)))
         # a row type fitted (almost) exactly, e.g. the yaw rows of a log without rotation,
         # must not swamp the other: weights differ by at most a factor 10
         floor = max(0.1 * max(sig_t, sig_r), 1e-12 * bnorm / np.sqrt(n_rows))
-        weights = np.where(row_kind == 0, 1.0 / max(sig_t, floor), 1.0 / max(sig_r, floor))
+        row_weights = (1.0 / max(sig_t, floor), 1.0 / max(sig_r, floor))
+        weights = np.where(row_kind == 0, *row_weights)
     vif = np.full(len(PARAM_NAMES), np.nan)
     vif[idx] = v
     values[idx] = sol[idx]
-    ew = (rhs - A[:, idx] @ sol[idx]) * weights
-    cov_z = hac_covariance(As, ew, 3, lag)
+    ew = (rhs - A @ sol) * weights
+    # scores of As = W A[:, idx] / scale (W the weights of the solve) without forming As
+    scores = np.einsum("nkp,nk->np", A.reshape(-1, 3, A.shape[1]),
+                       (ew * solve_weights).reshape(-1, 3))[:, idx] / scale
+    cov_z = hac_covariance(scores, gram, lag)
     cov = np.zeros((len(PARAM_NAMES),) * 2)
     cov[np.ix_(idx, idx)] = cov_z / np.outer(scale, scale)
     half = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
