@@ -188,12 +188,17 @@ def test_mwmr_cache_that_is_a_file_is_one_line_exit_2(tmp_path):
 
 
 def test_ctrl_c_during_start_up_is_one_line(tmp_path):
-    """SIGINT while the console command is still importing its numerical packages (about
-    1.5 s after it starts; before its first line runs, Python's own start-up answers)."""
+    """SIGINT while the console command is still importing its numerical packages (before
+    its first line runs, Python's own start-up answers). The signal goes as soon as numpy's
+    extension is mapped into the process: the command has parsed its arguments and is
+    importing, whatever the machine's load."""
     mwmr = Path(sys.executable).with_name("mwmr")
     proc = subprocess.Popen([str(mwmr), "run", "lemniscate", "--out", str(tmp_path / "r"),
                              "--quiet"], stderr=subprocess.PIPE, text=True)
-    time.sleep(0.5)
+    maps = Path(f"/proc/{proc.pid}/maps")
+    deadline = time.monotonic() + 60
+    while "_multiarray_umath" not in maps.read_text() and time.monotonic() < deadline:
+        time.sleep(0.005)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130

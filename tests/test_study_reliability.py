@@ -39,8 +39,8 @@ def test_interrupted_study_keeps_its_trials_and_resume_finishes_it(tmp_path):
             break
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    out_text, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (proc.returncode, out_text, err)
     kept = pd.read_csv(out / "trials.csv")
     assert 2 <= len(kept) < 6 and kept["error"].isna().all()
     assert not (out / "summary.json").exists()
