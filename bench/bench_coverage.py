@@ -6,7 +6,7 @@ For each case and seed a 60 s, 100 Hz excitation log (``scenarios/excitation.tom
 parameter: how often ``ci95`` and ``ci95_nominal`` contain the truth, the mean relative
 error, and how often the residual analysis found the model adequate. Targets: ``fmu``
 85-100 % per parameter; the mild mismatches ``continuous-zoh`` and ``jitter`` >= 80 % per
-parameter, or the verdict flags the model inadequate.
+parameter, or the verdict flags the model inadequate; ``stribeck-coulomb`` likewise.
 
 Cases:
 
@@ -21,7 +21,15 @@ Cases:
 * ``jitter``: robot OTHER with held torques whose sampling instants jitter: row k is
   measured, and its torque applied, at ``t_k + d_k`` with ``d_k`` uniform in +-2 ms, but
   logged at ``t_k`` (:func:`plant_fmu.reference.simulate` at the true instants); fitted
-  with ``zoh``.
+  with ``zoh``;
+* ``stribeck-coulomb`` / ``stribeck-ladder``: the FMU as in ``fmu`` on robot STRIBECK (TRUE
+  plus a mild Stribeck term, fs = 0.04 N m, w_s = 0.3 rad/s), fitted with ``zoh`` and the
+  friction model forced to ``coulomb`` (the model without Stribeck: a mild mismatch) or
+  chosen by the ladder (which should pick ``stribeck``; then ``fs`` is covered too).
+  Mild: along the noise-free run the Stribeck torque has an RMS of 0.008 N m, 2 % of the
+  RMS wheel torque (0.43 N m), because the wheels are slower than w_s in only 8 % of the
+  samples (printed by the run: :func:`stribeck_share`); the README's ladder example has
+  fs = 0.08.
 """
 
 from __future__ import annotations
@@ -49,7 +57,11 @@ POSE_NOISE = np.array([1e-3, 1e-3, 2e-3])
 COUNTS = 4096
 STEP = 0.01
 JITTER = 2e-3
-CASES = ("fmu", "continuous-zoh", "continuous-foh", "jitter")
+STRIBECK = TRUE.with_values({"fs": 0.04, "w_s": 0.3})
+CASES = ("fmu", "continuous-zoh", "continuous-foh", "jitter", "stribeck-coulomb",
+         "stribeck-ladder")
+MISMATCHES = ("continuous-zoh", "jitter", "stribeck-coulomb")
+"""The mild mismatches: coverage >= 80 % per parameter, or the verdict flags the model."""
 
 
 def excitation(t: np.ndarray) -> np.ndarray:
@@ -69,11 +81,13 @@ def sensed(times: np.ndarray, tau: np.ndarray, states: np.ndarray, seed: int,
     return IdentData(times, tau, theta, pose, STEP, label)
 
 
-def fmu_data(seed: int, seconds: float) -> IdentData:
-    """The excitation co-simulated with the FMU on TRUE, noisy sensors (module docstring)."""
+def fmu_data(seed: int, seconds: float, robot: RobotParams = TRUE) -> IdentData:
+    """The excitation co-simulated with the FMU on ``robot``, noisy sensors (module
+    docstring)."""
     rng = np.random.default_rng(1000 + seed)
     vx0, vy0 = rng.uniform(-0.02, 0.02, 2)
-    overrides = [f"plant.{k}={v}" for k, v in TRUE.values().items() if k in PARAM_NAMES]
+    overrides = [f"plant.{k}={v}" for k, v in robot.values().items()
+                 if k in (*PARAM_NAMES, "w_s")]
     overrides += [f"simulation.duration={seconds}", f"simulation.seed={seed}",
                   f"plant.vx0={vx0}", f"plant.vy0={vy0}",
                   f"sensors.pose_noise={POSE_NOISE.tolist()}",
@@ -110,30 +124,60 @@ def jitter_data(seed: int, seconds: float) -> IdentData:
     return sensed(times, tau, states, seed, f"jitter seed {seed}")
 
 
+def stribeck_share(seconds: float) -> str:
+    """How large the Stribeck term of STRIBECK is along the noise-free excitation run."""
+    times = np.arange(int(round(seconds / STEP)) + 1) * STEP
+    tau = excitation(times)
+    states = simulate(STRIBECK, times, tau[:-1], np.zeros((len(times) - 1, 3)), np.zeros(10),
+                      rtol=1e-9, atol=1e-11)
+    w = np.gradient(states[:, 6:10], times, axis=0)
+    term = (STRIBECK.friction.feedforward(w)
+            - STRIBECK.with_values({"fs": 0.0}).friction.feedforward(w))
+    return (f"Stribeck term along the noise-free run: RMS {np.sqrt(np.mean(term ** 2)):.4f} "
+            f"N m (RMS wheel torque {np.sqrt(np.mean(tau ** 2)):.3f} N m); wheels slower than "
+            f"w_s = {STRIBECK.w_s:g} rad/s in {100 * np.mean(np.abs(w) < STRIBECK.w_s):.1f} % "
+            "of the samples")
+
+
 def one(case: str, seed: int, seconds: float) -> dict:
-    """Identify one log; inside/outside per parameter, errors, verdict, wall time."""
+    """Identify one log; inside/outside per parameter, errors, verdict, wall time.
+
+    Per parameter ``(in ci95, in ci95_nominal, relative error, fixed)``: a parameter the
+    friction model leaves out (or not estimated) has the interval ``(value, value)``
+    (``ci95``, also as the nominal one); its relative error is NaN where the truth is 0.
+    """
     t0 = time.perf_counter()
+    friction = None
     if case == "fmu":
         data, robot, hold = fmu_data(seed, seconds), TRUE, "zoh"
     elif case == "jitter":
         data, robot, hold = jitter_data(seed, seconds), OTHER, "zoh"
+    elif case.startswith("stribeck"):
+        data, robot, hold = fmu_data(seed, seconds, STRIBECK), STRIBECK, "zoh"
+        friction = "coulomb" if case == "stribeck-coulomb" else None
     else:
         data = sensed(*continuous_states(seconds), seed, f"{case} seed {seed}")
         robot, hold = OTHER, case.split("-")[1]
-    result = identify_data(data, input_hold=hold)
+    result = identify_data(data, input_hold=hold, friction=friction)
     truth = dict(zip(PARAM_NAMES, default_values(robot), strict=True))
+    selection = result.model_selection
     row = {"case": case, "seed": seed, "adequate": result.diagnostics.adequate,
+           "chosen": selection["chosen"],
+           "w_s": selection["models"].get("stribeck", {}).get("w_s", np.nan),
            "wall_s": time.perf_counter() - t0}
     for name, p in result.parameters.items():
-        row[name] = (p.ci95[0] <= truth[name] <= p.ci95[1],
-                     p.ci95_nominal[0] <= truth[name] <= p.ci95_nominal[1],
-                     p.value / truth[name] - 1.0)
+        ci = p.ci95 if p.ci95[0] is not None else (p.value, p.value)
+        nominal = p.ci95_nominal if p.ci95_nominal[0] is not None else ci
+        row[name] = (ci[0] <= truth[name] <= ci[1], nominal[0] <= truth[name] <= nominal[1],
+                     p.value / truth[name] - 1.0 if truth[name] else np.nan, p.fixed)
     return row
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=40)
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="seeds first-seed .. first-seed + seeds - 1 (to split a sweep)")
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--jobs", type=int, default=1, help="processes (default 1)")
     ap.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
@@ -141,21 +185,29 @@ def main(argv: list[str] | None = None) -> int:
                     help="seeds of continuous-foh (not a coverage target)")
     args = ap.parse_args(argv)
     work = [(c, s, args.seconds) for c in args.cases
-            for s in range(args.foh_seeds if c == "continuous-foh" else args.seeds)]
+            for s in range(args.first_seed, args.first_seed
+                           + (args.foh_seeds if c == "continuous-foh" else args.seeds))]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.jobs) as pool:
         rows = list(pool.map(one, *zip(*work, strict=True)))
     print(f"{len(rows)} identifications in {time.perf_counter() - t0:.0f} s "
           f"({args.jobs} process(es)); coverage = share of seeds whose interval contains "
-          "the truth")
+          "the truth (a parameter left out of the friction model: its fixed value)")
+    if any(c.startswith("stribeck") for c in args.cases):
+        print(stribeck_share(args.seconds))
     ok = True
     for case in args.cases:
         sel = [r for r in rows if r["case"] == case]
         adequate = np.mean([r["adequate"] for r in sel])
-        print(f"\n{case}: {len(sel)} seeds, model adequate in {100 * adequate:.0f} %, median "
-              f"wall {np.median([r['wall_s'] for r in sel]):.1f} s")
+        chosen = {m: sum(r["chosen"] == m for r in sel) for m in {r["chosen"] for r in sel}}
+        print(f"\n{case}: {len(sel)} seeds, model adequate in {100 * adequate:.0f} %, friction "
+              f"model {chosen}, median wall {np.median([r['wall_s'] for r in sel]):.1f} s")
+        if "stribeck" in chosen:
+            w_s = np.array([r["w_s"] for r in sel])
+            print(f"  profiled w_s: median {np.median(w_s):.3f} rad/s, range "
+                  f"{w_s.min():.3f}..{w_s.max():.3f}")
         print(f"  {'param':<8} {'ci95 %':>7} {'nominal %':>10} {'ci95 if adequate %':>19} "
-              f"{'mean err %':>11} {'sd err %':>9}")
+              f"{'mean err %':>11} {'sd err %':>9} {'fixed':>6}")
         passed = [r for r in sel if r["adequate"]]
         for name in PARAM_NAMES:
             inside = 100 * np.mean([r[name][0] for r in sel])
@@ -163,11 +215,16 @@ def main(argv: list[str] | None = None) -> int:
             # the target for a mismatch: covered, or flagged by the verdict
             unflagged = 100 * np.mean([r[name][0] for r in passed]) if passed else np.nan
             err = 100 * np.array([r[name][2] for r in sel])
+            fixed = sum(r[name][3] for r in sel)
+            mean, sd = ((f"{np.nanmean(err):>+11.4f}", f"{np.nanstd(err):>9.4f}")
+                        if np.isfinite(err).any() else (f"{'-':>11}", f"{'-':>9}"))
             print(f"  {name:<8} {inside:>7.0f} {nominal:>10.0f} {unflagged:>19.0f} "
-                  f"{err.mean():>+11.4f} {err.std():>9.4f}")
+                  f"{mean} {sd} {fixed:>6}")
+            if fixed == len(sel):
+                continue   # not a parameter of the fitted model (fs without Stribeck)
             if case == "fmu":
                 ok &= 85.0 <= inside <= 100.0
-            elif case in ("continuous-zoh", "jitter"):
+            elif case in MISMATCHES:
                 ok &= inside >= 80.0 or not passed or unflagged >= 80.0
     return 0 if ok else 1
 
