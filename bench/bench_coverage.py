@@ -1,6 +1,7 @@
 """Coverage of the 95 % intervals of ``mwmr identify`` over noise seeds (docs/design.md §6.6).
 
-Run by hand: ``python bench/bench_coverage.py [--seeds 40] [--jobs 2] [--cases ...]``.
+Run by hand: ``python bench/bench_coverage.py [--seeds 40] [--jobs 2] [--cases ...]``
+(``--rows FILE`` saves the rows as they come, ``--tally FILE...`` prints saved ones).
 For each case and seed a 60 s, 100 Hz excitation log (``scenarios/excitation.toml``) with
 1 mm / 0.002 rad pose noise and 4096-count encoders is identified; printed per case and
 parameter: how often ``ci95`` and ``ci95_nominal`` contain the truth, the mean relative
@@ -25,16 +26,17 @@ Cases:
 * ``stribeck-coulomb`` / ``stribeck-ladder``: the FMU as in ``fmu`` on robot STRIBECK (TRUE
   plus a mild Stribeck term, fs = 0.04 N m, w_s = 0.3 rad/s), fitted with ``zoh`` and the
   friction model forced to ``coulomb`` (the model without Stribeck: a mild mismatch) or
-  chosen by the ladder (which should pick ``stribeck``; then ``fs`` is covered too).
-  Mild: along the noise-free run the Stribeck torque has an RMS of 0.008 N m, 2 % of the
-  RMS wheel torque (0.43 N m), because the wheels are slower than w_s in only 8 % of the
-  samples (printed by the run: :func:`stribeck_share`); the README's ladder example has
-  fs = 0.08.
+  chosen by the ladder (which should pick ``stribeck``; its ``fs`` interval is tallied too).
+  Mild: fs is a third of the mean Coulomb torque but acts only near rest; along the
+  noise-free 60 s run the Stribeck torque has an RMS of 0.008 N m, 2 % of the RMS wheel
+  torque (0.43 N m), as the wheels are slower than w_s in 8 % of the samples (printed by
+  the run, :func:`stribeck_share`).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -161,43 +163,26 @@ def one(case: str, seed: int, seconds: float) -> dict:
     result = identify_data(data, input_hold=hold, friction=friction)
     truth = dict(zip(PARAM_NAMES, default_values(robot), strict=True))
     selection = result.model_selection
-    row = {"case": case, "seed": seed, "adequate": result.diagnostics.adequate,
+    row = {"case": case, "seed": seed, "adequate": bool(result.diagnostics.adequate),
            "chosen": selection["chosen"],
-           "w_s": selection["models"].get("stribeck", {}).get("w_s", np.nan),
+           "w_s": float(selection["models"].get("stribeck", {}).get("w_s", np.nan)),
            "wall_s": time.perf_counter() - t0}
     for name, p in result.parameters.items():
         ci = p.ci95 if p.ci95[0] is not None else (p.value, p.value)
         nominal = p.ci95_nominal if p.ci95_nominal[0] is not None else ci
-        row[name] = (ci[0] <= truth[name] <= ci[1], nominal[0] <= truth[name] <= nominal[1],
-                     p.value / truth[name] - 1.0 if truth[name] else np.nan, p.fixed)
+        row[name] = (bool(ci[0] <= truth[name] <= ci[1]),
+                     bool(nominal[0] <= truth[name] <= nominal[1]),
+                     float(p.value / truth[name] - 1.0) if truth[name] else np.nan, p.fixed)
     return row
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=40)
-    ap.add_argument("--first-seed", type=int, default=0,
-                    help="seeds first-seed .. first-seed + seeds - 1 (to split a sweep)")
-    ap.add_argument("--seconds", type=float, default=60.0)
-    ap.add_argument("--jobs", type=int, default=1, help="processes (default 1)")
-    ap.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
-    ap.add_argument("--foh-seeds", type=int, default=10,
-                    help="seeds of continuous-foh (not a coverage target)")
-    args = ap.parse_args(argv)
-    work = [(c, s, args.seconds) for c in args.cases
-            for s in range(args.first_seed, args.first_seed
-                           + (args.foh_seeds if c == "continuous-foh" else args.seeds))]
-    t0 = time.perf_counter()
-    with ProcessPoolExecutor(args.jobs) as pool:
-        rows = list(pool.map(one, *zip(*work, strict=True)))
-    print(f"{len(rows)} identifications in {time.perf_counter() - t0:.0f} s "
-          f"({args.jobs} process(es)); coverage = share of seeds whose interval contains "
-          "the truth (a parameter left out of the friction model: its fixed value)")
-    if any(c.startswith("stribeck") for c in args.cases):
-        print(stribeck_share(args.seconds))
+def tally(rows: list[dict], cases: list[str]) -> bool:
+    """Print the coverage table of each case in ``rows``; True if every target is met."""
     ok = True
-    for case in args.cases:
+    for case in cases:
         sel = [r for r in rows if r["case"] == case]
+        if not sel:
+            continue
         adequate = np.mean([r["adequate"] for r in sel])
         chosen = {m: sum(r["chosen"] == m for r in sel) for m in {r["chosen"] for r in sel}}
         print(f"\n{case}: {len(sel)} seeds, model adequate in {100 * adequate:.0f} %, friction "
@@ -214,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
             nominal = 100 * np.mean([r[name][1] for r in sel])
             # the target for a mismatch: covered, or flagged by the verdict
             unflagged = 100 * np.mean([r[name][0] for r in passed]) if passed else np.nan
-            err = 100 * np.array([r[name][2] for r in sel])
+            err = 100 * np.array([r[name][2] for r in sel], dtype=float)
             fixed = sum(r[name][3] for r in sel)
             mean, sd = ((f"{np.nanmean(err):>+11.4f}", f"{np.nanstd(err):>9.4f}")
                         if np.isfinite(err).any() else (f"{'-':>11}", f"{'-':>9}"))
@@ -226,7 +211,47 @@ def main(argv: list[str] | None = None) -> int:
                 ok &= 85.0 <= inside <= 100.0
             elif case in MISMATCHES:
                 ok &= inside >= 80.0 or not passed or unflagged >= 80.0
-    return 0 if ok else 1
+    return ok
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=40)
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="seeds first-seed .. first-seed + seeds - 1 (to split a sweep)")
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--jobs", type=int, default=1, help="processes (default 1)")
+    ap.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
+    ap.add_argument("--foh-seeds", type=int, default=10,
+                    help="seeds of continuous-foh (not a coverage target)")
+    ap.add_argument("--rows", type=Path,
+                    help="append each identification's row to this JSON-lines file")
+    ap.add_argument("--tally", type=Path, nargs="+",
+                    help="print the tables of saved rows (--rows files) and run nothing")
+    args = ap.parse_args(argv)
+    if args.tally:
+        rows = [json.loads(line) for f in args.tally for line in f.read_text().splitlines()]
+        print(f"{len(rows)} saved identifications")
+    else:
+        work = [(c, s, args.seconds) for c in args.cases
+                for s in range(args.first_seed, args.first_seed
+                               + (args.foh_seeds if c == "continuous-foh" else args.seeds))]
+        t0 = time.perf_counter()
+        rows = []
+        with ProcessPoolExecutor(args.jobs) as pool:
+            for row in pool.map(one, *zip(*work, strict=True)):
+                rows.append(row)
+                if args.rows:
+                    with args.rows.open("a") as f:
+                        f.write(json.dumps(row) + "\n")
+        print(f"{len(rows)} identifications in {time.perf_counter() - t0:.0f} s "
+              f"({args.jobs} process(es))")
+    print("coverage = share of seeds whose interval contains the truth (a parameter left "
+          "out of the friction model: its fixed value)")
+    cases = [c for c in CASES if any(r["case"] == c for r in rows)]
+    if any(c.startswith("stribeck") for c in cases):
+        print(stribeck_share(args.seconds))
+    return 0 if tally(rows, cases) else 1
 
 
 if __name__ == "__main__":
