@@ -76,35 +76,35 @@ def measure_wheel_speeds(theta: np.ndarray, theta_prev: np.ndarray | None, w: np
     return (average if from_angles else w), average
 
 
-class ReferenceGrid:
-    """The reference on the step grid, ``r(k T)``, evaluated in vectorized blocks and kept
+class StepGrid:
+    """A signal of time on the step grid, ``f(k T)``, evaluated in vectorized blocks and kept
     (docs/design.md §4.5): a step reads rows of a table instead of evaluating the scenario's
-    expressions.
+    expressions. The controller keeps its reference so; the disturbance FMU its ``f(t)``.
 
     Parameters
     ----------
-    reference : callable
-        ``t -> [x, y, phi, vx, vy, vphi]``, (N, 6) for an array t.
+    signal : callable
+        ``t -> f(t)``, shape (N, m) for an array t of shape (N,).
     step : float
         Communication step T [s].
     block : int
         Steps evaluated at once.
     """
 
-    def __init__(self, reference: Callable[[float], np.ndarray], step: float,
+    def __init__(self, signal: Callable[[np.ndarray], np.ndarray], step: float,
                  block: int = 1024) -> None:
-        self.reference = reference
+        self.signal = signal
         self.step = step
         self.block = block
         self._first = 0
-        self._rows = np.zeros((0, 6))
+        self._rows = np.zeros((0, 0))
 
     def rows(self, k: int, count: int) -> np.ndarray:
-        """``r((k + i) T)``, i = 0..count-1, shape (count, 6) (a view: do not modify)."""
+        """``f((k + i) T)``, i = 0..count-1, shape (count, m) (a view: do not modify)."""
         start = k - self._first
         if start < 0 or start + count > len(self._rows):
             self._first = k
-            self._rows = self.reference(self.step * np.arange(k, k + max(count, self.block)))
+            self._rows = self.signal(self.step * np.arange(k, k + max(count, self.block)))
             start = 0
         return self._rows[start:start + count]
 
@@ -154,7 +154,7 @@ class TrackingController:
         self.trigger = trigger
         self.observer = observer
         self.reference = reference
-        self._grid = ReferenceGrid(reference, step)
+        self._grid = StepGrid(reference, step)
         self._j_r = body_jacobian(params.r, params.a)
         self.step_size = step
         self.torque_limit = torque_limit

@@ -8,14 +8,22 @@ resolved (``--set`` and ``--params`` applied), and the controller's name.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement
 
 import numpy as np
 from pydantic import ValidationError
 
-from controller.compose import Measurement, StepResult, build_controller, measure_wheel_speeds
+from controller.compose import (
+    Measurement,
+    StepGrid,
+    StepResult,
+    build_controller,
+    measure_wheel_speeds,
+)
 from fmi_system.errors import StepRefused
 from plant_fmu.reference import PARAMETER, RobotParams
 from scenarios.loader import PlantSettings, Scenario, expected_text, show_value
@@ -72,6 +80,11 @@ SIGNALS: dict[str, Signal] = {s.name: s for s in (
     Signal("T", "s", "communication step the controller was designed for"),
     Signal("scale", "", "factor multiplying fx, fy and fw (eq. 36)"),
 )}
+
+
+def load_config(resources: str) -> dict:
+    """The configuration resource (:data:`CONFIG_FILE`) of an exported FMU."""
+    return json.loads((Path(resources) / CONFIG_FILE).read_text(encoding="utf-8"))
 
 
 def controller_parameters(scenario: Scenario, params: RobotParams) -> dict[str, float]:
@@ -244,8 +257,8 @@ class DisturbanceSource:
 
     The value output after the step from ``k T`` is ``f((k + 1) T)``, so a fixed-step master
     that passes outputs on after each step gives the plant ``f(k T)`` during the step from
-    ``k T``, as ``mwmr run`` does. Samples are evaluated in blocks on the grid ``j T``
-    (the same grid and the same vectorized evaluation as ``mwmr run``).
+    ``k T``, as ``mwmr run`` does. Samples come from a :class:`controller.compose.StepGrid`
+    (the grid ``j T`` and the vectorized evaluation of ``mwmr run``).
 
     Parameters
     ----------
@@ -255,23 +268,17 @@ class DisturbanceSource:
         The factor of eq. (36), replacing the scenario's ``disturbance.scale``.
     """
 
-    BLOCK = 4096
-
     def __init__(self, config: dict, scale: float) -> None:
         scenario = Scenario.from_dict(config["scenario"])
         if not math.isfinite(scale):
             raise StepRefused(f"parameter scale = {scale}: expected a finite number")
-        self.disturbance = scenario.disturbance.model_copy(update={"scale": float(scale)})
+        disturbance = scenario.disturbance.model_copy(update={"scale": float(scale)})
         self.period = scenario.simulation.step
-        self._block = np.zeros((0, 3))
+        self._grid = StepGrid(disturbance.evaluate, self.period, block=4096)
 
     def sample(self, k: int) -> np.ndarray:
         """``f(k T)``, shape (3,)."""
-        if k >= len(self._block):
-            n = (k // self.BLOCK + 1) * self.BLOCK
-            self._block = np.asarray(
-                self.disturbance.evaluate(np.arange(n) * self.period), dtype=float)
-        return self._block[k]
+        return self._grid.rows(k, 1)[0]
 
     def after_step(self, current_time: float, step_size: float) -> np.ndarray:
         """The output after the step from ``current_time``: ``f(current_time + T)``."""

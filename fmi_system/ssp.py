@@ -7,9 +7,9 @@ naming a variable its FMU does not have, a controller FMU whose scenario does no
 
 from __future__ import annotations
 
+import io
 import json
 import math
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,27 +68,21 @@ def _float(path: Path, element: ElementTree.Element, key: str) -> float:
 def _fmu_variables(path: Path, archive: zipfile.ZipFile, source: str) -> dict[str, str]:
     from fmpy import read_model_description
 
-    with tempfile.TemporaryDirectory(prefix="mwmr-ssp-") as tmp:
-        fmu = Path(tmp) / "model.fmu"
-        fmu.write_bytes(archive.read(source))
-        try:
-            md = read_model_description(str(fmu), validate=False)
-        except Exception as exc:  # noqa: BLE001 - FMPy raises many kinds for a bad FMU
-            raise _ssp_error(path, f"{source}: not a readable FMU ({exc})") from None
+    try:
+        md = read_model_description(io.BytesIO(archive.read(source)), validate=False)
+    except Exception as exc:  # noqa: BLE001 - FMPy raises many kinds for a bad FMU
+        raise _ssp_error(path, f"{source}: not a readable FMU ({exc})") from None
     return {v.name: v.causality for v in md.modelVariables}
 
 
 def _scenario_of(path: Path, archive: zipfile.ZipFile, source: str) -> tuple[Scenario, str]:
     """The scenario and controller name inside the controller FMU, validated."""
-    with tempfile.TemporaryDirectory(prefix="mwmr-ssp-") as tmp:
-        fmu = Path(tmp) / "controller.fmu"
-        fmu.write_bytes(archive.read(source))
-        try:
-            with zipfile.ZipFile(fmu) as inner:
-                config = json.loads(inner.read(f"resources/{CONFIG_FILE}"))
-        except (KeyError, zipfile.BadZipFile, json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise _ssp_error(path, f"{source}: no readable resources/{CONFIG_FILE} "
-                             f"({exc})") from None
+    try:
+        with zipfile.ZipFile(io.BytesIO(archive.read(source))) as inner:
+            config = json.loads(inner.read(f"resources/{CONFIG_FILE}"))
+    except (KeyError, zipfile.BadZipFile, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise _ssp_error(path, f"{source}: no readable resources/{CONFIG_FILE} "
+                         f"({exc})") from None
     try:
         return Scenario.from_dict(config["scenario"]), str(config["controller"])
     except (KeyError, TypeError) as exc:

@@ -10,9 +10,7 @@ step size) therefore logs the reason with status error and returns fmi2Discard; 
 stays usable.
 """
 
-import json
 import sys
-from pathlib import Path
 
 from pythonfmu import (
     Boolean,
@@ -44,8 +42,7 @@ class MwmrController(Fmi2Slave):
         super().__init__(**kwargs)
         if runtime is None:
             raise RuntimeError(IMPORT_ERROR)
-        path = Path(self.resources) / runtime.CONFIG_FILE
-        self.config = json.loads(path.read_text(encoding="utf-8"))
+        self.config = runtime.load_config(self.resources)
         self.stepper = None
         self.refused = None
         for name in runtime.CONTROLLER_INPUTS:

@@ -4,9 +4,7 @@ Packed into the SSP archive by ``mwmr export-system`` (docs/design.md §8.2); it
 with the mwmr package where it runs, like the controller FMU.
 """
 
-import json
 import sys
-from pathlib import Path
 
 from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
@@ -30,8 +28,7 @@ class MwmrDisturbance(Fmi2Slave):
         super().__init__(**kwargs)
         if runtime is None:
             raise RuntimeError(IMPORT_ERROR)
-        path = Path(self.resources) / runtime.CONFIG_FILE
-        self.config = json.loads(path.read_text(encoding="utf-8"))
+        self.config = runtime.load_config(self.resources)
         self.source = None
         self.scale = float(self.config["scenario"]["disturbance"]["scale"])
         self.register_variable(Real("scale", causality=Fmi2Causality.parameter,
