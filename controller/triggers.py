@@ -125,10 +125,15 @@ class TriggerPolicy(ABC):
         if v.size not in (6, n):
             raise ValueError(f"expected a 6-state error vector, got shape {np.shape(vector)}")
         v = v[:n]
-        if not np.all(np.isfinite(v)):
-            # A non-finite error is an emergency, not a reason to keep the old sequence.
-            return np.inf
-        return float(np.linalg.norm(v, ord=self.norm))
+        # numpy.linalg.norm's own operations for these orders, without its dispatch
+        if self.norm == 2.0:
+            value = math.sqrt(v @ v)
+        elif self.norm == 1.0:
+            value = float(np.abs(v).sum())
+        else:
+            value = float(np.abs(v).max())
+        # A non-finite error is an emergency, not a reason to keep the old sequence.
+        return value if math.isfinite(value) else np.inf
 
     def decide(self, k: int, error: np.ndarray, prediction_error: np.ndarray | None) -> bool:
         """True when the MPC must be solved at step ``k``; the policy then records ``t_k = k``.

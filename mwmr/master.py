@@ -187,7 +187,11 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
                 rows.write(LOG_COLUMNS)
                 for k in tqdm(range(steps), desc=f"{controller}", unit="step", delay=2.0,
                               disable=not progress, leave=False):
-                    outputs = np.array(plant.outputs())
+                    try:
+                        outputs = plant.outputs()
+                    except PlantError as exc:
+                        failure = f"FMU error at t = {times[k]:g} s: {exc}"
+                        break
                     meas = sensors.measure(outputs)
                     c0 = time.process_time()
                     if k == 0:

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import shutil
 from collections.abc import Sequence
+from ctypes import POINTER
 from pathlib import Path
 
+import numpy as np
 from fmpy import calloc, extract, free, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
@@ -14,6 +16,9 @@ from fmpy.fmi2 import (
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
+    fmi2Real,
+    fmi2True,
+    fmi2ValueReference,
 )
 
 INPUTS = ("tau1", "tau2", "tau3", "tau4", "fx", "fy", "fw")
@@ -88,8 +93,14 @@ class PlantInstance:
         self.refs = {v.name: v.valueReference for v in md.modelVariables}
         self.messages: list[tuple[int, str, str]] = []
         self._callbacks = recording_callbacks(self.messages)
-        self._in = [self.refs[n] for n in INPUTS]
-        self._out = [self.refs[n] for n in OUTPUTS]
+        # the value references and value buffers of the per-step calls, made once (FMPy's
+        # getReal / setReal build them on every call)
+        self._in = (fmi2ValueReference * len(INPUTS))(*(self.refs[n] for n in INPUTS))
+        self._out = (fmi2ValueReference * len(OUTPUTS))(*(self.refs[n] for n in OUTPUTS))
+        self._in_values = np.zeros(len(INPUTS))
+        self._out_values = np.zeros(len(OUTPUTS))
+        self._in_ptr = self._in_values.ctypes.data_as(POINTER(fmi2Real))
+        self._out_ptr = self._out_values.ctypes.data_as(POINTER(fmi2Real))
         self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
                                modelIdentifier=md.coSimulation.modelIdentifier,
                                instanceName=name)
@@ -118,15 +129,22 @@ class PlantInstance:
             logged = "; ".join(m for s, _c, m in self.messages if s >= STATUS_ERROR)
             raise PlantError(logged or str(exc)) from None
 
-    def outputs(self) -> list[float]:
+    def outputs(self) -> np.ndarray:
         """The outputs in OUTPUTS order.
 
         Returns
         -------
-        list of float
-            ``x y phi vx vy vphi w1..w4 theta1..theta4`` (SI units).
+        numpy.ndarray
+            (14,) ``x y phi vx vy vphi w1..w4 theta1..theta4`` (SI units), a new array.
+
+        Raises
+        ------
+        PlantError
+            If the FMI call fails.
         """
-        return self.slave.getReal(self._out)
+        self._call(self.slave.fmi2GetReal, self.slave.component, self._out, len(self._out),
+                   self._out_ptr)
+        return self._out_values.copy()
 
     def step(self, inputs: Sequence[float], t: float, h: float) -> None:
         """Set the inputs (INPUTS order) and advance from ``t`` by ``h``.
@@ -145,9 +163,10 @@ class PlantInstance:
         PlantError
             If an FMI call fails; the message carries what the FMU logged.
         """
-        self._call(self.slave.setReal, self._in, list(inputs))
-        self._call(lambda: self.slave.doStep(currentCommunicationPoint=t,
-                                             communicationStepSize=h))
+        self._in_values[:] = inputs
+        self._call(self.slave.fmi2SetReal, self.slave.component, self._in, len(self._in),
+                   self._in_ptr)
+        self._call(self.slave.fmi2DoStep, self.slave.component, t, h, fmi2True)
 
     def close(self) -> None:
         """Terminate and free the instance and remove its extracted files."""

@@ -30,6 +30,7 @@ further ``update`` raising again, until :meth:`DisturbanceObserver.reset`.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import Annotated, ClassVar
@@ -189,7 +190,10 @@ class DisturbanceObserver(ABC):
         return rotation(phi)
 
     def _check_health(self, f_hat: np.ndarray) -> None:
-        values = np.concatenate([np.ravel(f_hat), np.ravel(self._internal_state())])
+        internal = self._internal_state()
+        if f_hat @ f_hat + internal @ internal <= self.divergence_limit**2:
+            return  # every entry finite and within the limit (NaN fails the comparison)
+        values = np.concatenate([np.ravel(f_hat), np.ravel(internal)])
         if not np.all(np.isfinite(values)):
             self._fail("non-finite state or estimate", values)
         if np.max(np.abs(values), initial=0.0) > self.divergence_limit:
@@ -205,6 +209,6 @@ class DisturbanceObserver(ABC):
         if v.size != size:
             raise ValueError(f"{self.name} observer: {name} must have {size} entries, "
                              f"got shape {np.shape(value)}")
-        if not np.all(np.isfinite(v)):
+        if not math.isfinite(v @ v) and not np.isfinite(v).all():  # the dot: a fast test
             raise ValueError(f"{self.name} observer: non-finite {name} {v}")
         return v

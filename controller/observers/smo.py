@@ -79,8 +79,10 @@ class SlidingModeObserver(DisturbanceObserver):
     def injection(self, s: np.ndarray) -> np.ndarray:
         """The reaching-law term ``K1 (exp(K2 s) - 1) + K3 sgn(s)`` of eq. (28) (world frame),
         with ``K2 s`` clipped to ``<= exponent_limit``."""
-        exponent = np.minimum(self.k2 * s, self.exponent_limit)
-        return self.k1 * np.expm1(exponent) + self.k3 * np.sign(s)
+        limit = self.exponent_limit
+        return np.array([_reaching(*gains, e, limit)
+                         for gains, e in zip(self._gains, np.asarray(s, dtype=float).tolist(),
+                                             strict=True)])
 
     def step_gain(self, dt: float, s: np.ndarray | None = None) -> float:
         """Largest linearised error multiplier rate times sub-step, ``K1 K2 exp(K2 s) h``.
@@ -106,36 +108,36 @@ class SlidingModeObserver(DisturbanceObserver):
                 "(>= 2: unstable); use more substeps", RuntimeWarning, stacklevel=3)
         n = self.substeps
         h = dt / n
-        u = self._body_velocity(w)  # J_r w, body frame
-        fractions = np.arange(n) / n
-        phi_mid = self._interpolated_heading(z_prev, z_new, fractions + 0.5 / n)
-        # per sub-step: R(phi_mid) u (world frame; a stack of R(phi) of eq. 3, multiplied
-        # like one) and the measured pose, linearly interpolated; then eq. (27)-(28) per
-        # component in floats (the components couple only through these inputs, and numpy
-        # per 3-vector costs more than the arithmetic), with numpy's expm1 (its own
-        # implementation: the same results as before)
-        cos, sin = np.cos(phi_mid), np.sin(phi_mid)
-        turn = np.zeros((n, 3, 3))
-        turn[:, 0, 0] = turn[:, 1, 1] = cos
-        turn[:, 0, 1], turn[:, 1, 0] = -sin, sin
-        turn[:, 2, 2] = 1.0
-        drift = (turn @ u).T.tolist()
-        z_meas = (z_prev + fractions[:, None] * (z_new - z_prev)).T.tolist()
-        z_hat = self.z_hat.tolist()
+        ux, uy, uw = self._body_velocity(w).tolist()  # J_r w, body frame
+        x0, y0, phi0 = z_prev.tolist()
+        dx, dy, dphi = (z_new - z_prev).tolist()
+        zx, zy, zphi = self.z_hat.tolist()
+        gx, gy, gp = self._gains
         limit = self.exponent_limit
-        expm1 = np.expm1
-        for i, (k1, k2, k3) in enumerate(self._gains):
-            zh = z_hat[i]
-            for zm, dr in zip(z_meas[i], drift[i], strict=True):
-                e = zm - zh  # eq. (27)
-                zh += h * (dr + (k1 * float(expm1(min(k2 * e, limit)))
-                                 + k3 * ((e > 0.0) - (e < 0.0))))  # eq. (28)
-            z_hat[i] = zh
-        z_hat = np.array(z_hat)
-        self.z_hat = z_hat
-        self.s = z_new - z_hat
+        cos, sin = math.cos, math.sin
+        # per sub-step j: the measured pose on the straight line at j / n (eq. 27), the
+        # feed-forward R(phi) J_r w (eq. 26) at the heading of the sub-step's midpoint,
+        # then eq. (28) per component; in floats (numpy per 3-vector costs more than the
+        # arithmetic)
+        for j in range(n):
+            a = j / n
+            mid = phi0 + (a + 0.5 / n) * dphi
+            c, s = cos(mid), sin(mid)
+            zx += h * (c * ux - s * uy + _reaching(*gx, x0 + a * dx - zx, limit))
+            zy += h * (s * ux + c * uy + _reaching(*gy, y0 + a * dy - zy, limit))
+            zphi += h * (uw + _reaching(*gp, phi0 + a * dphi - zphi, limit))
+        self.z_hat = np.array([zx, zy, zphi])
+        self.s = z_new - self.z_hat
         # eq. (31): D^-1 = R(phi)^T with the measured heading at t
-        return self._rotation(z_new[2]).T @ self.injection(self.s)
+        ix, iy, ip = self.injection(self.s).tolist()
+        c, s = cos(z_new[2]), sin(z_new[2])
+        return np.array([c * ix + s * iy, c * iy - s * ix, ip])
 
     def _internal_state(self) -> np.ndarray:
         return self.s
+
+
+def _reaching(k1: float, k2: float, k3: float, e: float, limit: float) -> float:
+    """One component of the reaching law of eq. (28), ``k1 (exp(k2 e) - 1) + k3 sgn(e)``,
+    with ``k2 e`` clipped to ``<= limit`` (floats: called per sub-step)."""
+    return k1 * math.expm1(min(k2 * e, limit)) + k3 * ((e > 0.0) - (e < 0.0))
