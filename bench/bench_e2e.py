@@ -7,7 +7,8 @@ Per controller and ``controller.solver`` (CLARABEL, through CVXPY: the reference
 DAQP: the condensed QP, docs/design.md §4.2a), medians over the repeats of: wall time,
 controller CPU (``controller_cpu_s``), the controller's CPU per step without and with a solve
 (every ``TrackingController.step`` timed), the master's bookkeeping per step (wall time of
-the loop minus the controller and the FMU calls: sensors, log row, torque delay) and the
+the loop, from the header's write to the last row's, minus the controller and the FMU calls:
+sensors, log row, torque delay; not the start-up and the metrics after the loop) and the
 median solver time. Goals (issue 11): SMO-HETMPC <= 0.4 s and periodic MPC <= 0.8 s
 controller CPU; <= 50 us per step without a solve; a step with a solve <= 3x the solver.
 
@@ -26,6 +27,7 @@ import time
 import numpy as np
 
 import controller.compose as compose
+import mwmr.master as master
 import plant_fmu.instance as instance
 from controller.mpc import MPC
 from controller.names import PAPER_CONTROLLERS
@@ -37,8 +39,9 @@ IAE_TOLERANCE = 1e-6
 
 
 class StepTimer:
-    """Times every controller step (CPU, split by whether it solved) and every FMU call
-    (wall), by wrapping ``TrackingController.step`` and ``PlantInstance``'s calls."""
+    """Times every controller step (CPU, split by whether it solved), every FMU call (wall)
+    and the loop (first to last log write), by wrapping ``TrackingController.step``,
+    ``PlantInstance``'s calls and ``RowWriter.write``."""
 
     def __init__(self) -> None:
         self.idle: list[float] = []
@@ -46,9 +49,15 @@ class StepTimer:
         self.solver: list[float] = []
         self.controller_wall = 0.0
         self.fmu_wall = 0.0
+        self.writes: list[float] = []
         step, outputs, fmu_step = (compose.TrackingController.step,
                                    instance.PlantInstance.outputs, instance.PlantInstance.step)
+        write = master.RowWriter.write
         timer = self
+
+        def timed_write(writer, row):
+            write(writer, row)
+            timer.writes.append(time.perf_counter())
 
         def timed_step(ctrl, k, meas):
             w0, c0 = time.perf_counter(), time.process_time()
@@ -72,12 +81,19 @@ class StepTimer:
         compose.TrackingController.step = timed_step
         instance.PlantInstance.outputs = timed(outputs)
         instance.PlantInstance.step = timed(fmu_step)
+        master.RowWriter.write = timed_write
 
     def reset(self) -> None:
         self.idle.clear()
         self.solving.clear()
         self.solver.clear()
+        self.writes.clear()
         self.controller_wall = self.fmu_wall = 0.0
+
+    def loop_wall(self) -> float:
+        """Wall time from the header's write to the last row's [s] (steps - 1 steps and a
+        row)."""
+        return self.writes[-1] - self.writes[0]
 
 
 def tighten(tol: float) -> None:
@@ -123,9 +139,10 @@ def main() -> None:
                 result = run_scenario(scenario, name, progress=False, fmu=fmu)
                 m = result.metrics
                 steps = m["steps"]
-                master = (m["wall_s"] - timer.controller_wall - timer.fmu_wall) / steps
+                bookkeeping = (timer.loop_wall() - timer.controller_wall
+                               - timer.fmu_wall) / steps
                 rows.append((m["wall_s"], m["controller_cpu_s"], median_us(timer.idle),
-                             median_us(timer.solving), median_us(timer.solver), master * 1e6))
+                             median_us(timer.solving), median_us(timer.solver), bookkeeping * 1e6))
                 logs[name, solver] = result.log
             wall, cpu, idle, solving, solver_us, master_us = (
                 statistics.median(r[i] for r in rows) for i in range(6))

@@ -14,7 +14,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from controller.metrics import compute_metrics
-from mwmr.master import LOG_COLUMNS, RowWriter
+from mwmr.master import LOG_COLUMNS, RowWriter, float_fields
 from mwmr.runfolder import run_folder
 from plant_fmu.files import write_atomic, write_json_atomic
 from plant_fmu.reference import RobotParams
@@ -46,7 +46,8 @@ def _log_row(row: dict) -> list:
 
     The master has no sensor model: the measured pose is the plant's pose.
     """
-    values = {k: repr(float(v)) for k, v in row.items()}
+    values = dict(zip(row, float_fields([float(v) for v in row.values()]).split(","),
+                      strict=True))
     values.update(x_true=values["x"], y_true=values["y"], phi_true=values["phi"])
     triggered = int(row["triggered"])
     values["triggered"], values["qp_failed"] = str(triggered), str(int(row["qp_failed"]))

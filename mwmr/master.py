@@ -8,6 +8,7 @@ leaves a readable log), set ``tau1..tau4`` and the disturbance ``fx fy fw``, ``d
 from __future__ import annotations
 
 import errno
+import math
 import shutil
 import tempfile
 import time
@@ -15,6 +16,7 @@ from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
@@ -204,10 +206,10 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
                         meas.pose, outputs[3:6], pose_ref[k], tau, meas.wheel_speed,
                         meas.theta, disturbance[k], res.f_hat, outputs[0:3]]).tolist()
                     rows.write([
-                        f"{times[k]:.10g}", *map(repr, values[:-3]),
+                        f"{times[k]:.10g}", float_fields(values[:-3]),
                         "1" if res.triggered else "0", "1" if res.qp_failed else "0",
                         "" if res.solve_ms is None else f"{res.solve_ms:.4f}",
-                        *map(repr, values[-3:]),
+                        float_fields(values[-3:]),
                     ])
                     try:
                         plant.step([*tau, *disturbance[k]], times[k], sim.step)
@@ -241,14 +243,39 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
     return RunResult(log=log, metrics=metrics)
 
 
+_JSON = msgspec.json.Encoder()
+
+
+def float_fields(values: list[float]) -> str:
+    """``values`` as comma-separated CSV fields, each float in its shortest round-trip form.
+
+    That is what ``repr`` writes (and :mod:`csv` with it), but by msgspec's JSON encoder,
+    about 10x faster on a log row (docs/design.md §5.1); its exponents read ``1e-7`` where
+    ``repr`` reads ``1e-07``, the same number. JSON has no NaN or infinity, so a row that
+    holds one is written with ``repr`` (``nan``, ``inf``, as pandas reads them).
+
+    Parameters
+    ----------
+    values : list of float
+        The numbers of the fields.
+
+    Returns
+    -------
+    str
+        The fields joined by commas.
+    """
+    if math.isfinite(sum(values)):  # an overflowing sum only takes the repr path
+        return _JSON.encode(values)[1:-1].decode()
+    return ",".join(map(repr, values))
+
+
 class RowWriter:
     """CSV rows onto an unbuffered file, one write per row: a row reaches the file system at
     once (an interrupted run leaves a readable log), and a refused or short write is cut back
     to the last whole row (:meth:`cut`).
 
-    A row is a list of fields already formatted, numbers as ``repr`` of a float, which is
-    what :mod:`csv` writes for them (so the log is byte for byte what a ``csv.writer``
-    wrote, without its per-row machinery); no field may need quoting."""
+    A row is a list of fields already formatted (numbers by :func:`float_fields`); no field
+    may need quoting."""
 
     def __init__(self, fh) -> None:
         self.fh = fh

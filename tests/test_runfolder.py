@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -10,11 +11,12 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from mwmr.cli import main
-from mwmr.master import LOG_COLUMNS
+from mwmr.master import LOG_COLUMNS, float_fields
 
 SHORT = ["--set", "simulation.duration=3", "--quiet"]
 
@@ -71,6 +73,22 @@ def test_out_an_existing_file_is_one_line_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "exists and is not a folder" in err and err.count("\n") == 1
     assert target.read_text() == "keep me"
+
+
+def test_log_fields_read_back_as_the_same_floats():
+    """The fast row formatter writes every float so that it reads back bit for bit (the
+    shortest round-trip form, as repr), non-finite values included (as repr writes them)."""
+    rng = np.random.default_rng(3)
+    values = (rng.standard_normal(20000) * 10.0 ** rng.integers(-320, 300, 20000)).tolist()
+    values += [0.0, -0.0, 5e-324, 1.7976931348623157e308, 0.1 + 0.2, 1e16, 1e-7]
+    text = float_fields(values).split(",")
+    assert len(text) == len(values)
+    back = np.array([float(f) for f in text])
+    assert np.array_equal(back.view(np.int64), np.array(values).view(np.int64))
+    row = [1.5, float("nan"), -float("inf"), float("inf")]
+    assert float_fields(row) == "1.5,nan,-inf,inf"
+    assert pd.read_csv(io.StringIO("a,b,c,d\n" + float_fields(row))).iloc[0].tolist()[2] \
+        == -np.inf
 
 
 def test_write_error_ends_the_run_with_whole_rows(tmp_path, fmu_path):
