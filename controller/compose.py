@@ -9,6 +9,7 @@ the controller's own friction model (eq. 12: ``u = tau - Fc``).
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from controller.continuation import CONTINUATIONS, Continuation, Hold
 from controller.mpc import MPC
 from controller.names import OPEN_LOOP, parse_controller
 from controller.observers import DisturbanceObserver, ObserverDiverged, build_observer
+from controller.settings import FAST_SOLVER, MPCSettings
 from controller.triggers import TriggerPolicy, build_trigger
 from plant_fmu.reference import RobotParams, body_jacobian, rotation
 
@@ -282,6 +284,42 @@ class OpenLoopController:
         return StepResult(tau=np.clip(tau, -self.torque_limit, self.torque_limit))
 
 
+def shared_mpc(params: RobotParams, settings: MPCSettings, step: float) -> MPC:
+    """The MPC for these settings, built once per process when its solves keep no state.
+
+    Building the QP in CVXPY and compiling it takes about 0.2 s, as long as a whole 160 s
+    run of some controllers, so a process that runs many (a Dask worker of a study, a
+    notebook) shares one MPC per model, settings and step (docs/design.md §5.5), where
+    that changes no result: every solve sets all of the QP's parameters, and DAQP (the fast
+    path) or a CVXPY solver with ``warm_start = false`` starts from nothing of the previous
+    solve. Through CVXPY with ``warm_start`` (the default) the next run would solve first
+    on the kept solver instance, which moves Clarabel's results by rounding (~1e-16): such
+    an MPC is built per run.
+    Controllers built with the same settings hold the same object: treat it as read-only.
+
+    Parameters
+    ----------
+    params : RobotParams
+        The controller's model of the robot.
+    settings : MPCSettings
+        The ``[controller]`` section.
+    step : float
+        Communication step T [s].
+
+    Returns
+    -------
+    MPC
+    """
+    if settings.solver == FAST_SOLVER or not settings.warm_start:
+        return _cached_mpc(params, settings, float(step))
+    return MPC(params, settings, step)
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_mpc(params: RobotParams, settings: MPCSettings, step: float) -> MPC:
+    return MPC(params, settings, step)
+
+
 def build_controller(name: str, scenario, params: RobotParams):
     """The controller called ``name`` (see :func:`parse_controller`, or ``open-loop``).
 
@@ -310,7 +348,7 @@ def build_controller(name: str, scenario, params: RobotParams):
     trigger = build_trigger(trigger_name, c.horizon, scenario.trigger)
     observer = None if observer_name is None else build_observer(
         observer_name, params, scenario.observer, scenario.sensors.pose_noise)
-    mpc = MPC(params, c, step)
+    mpc = shared_mpc(params, c, step)
     continuation = CONTINUATIONS[scenario.trigger.continuation](mpc)
     return TrackingController(name, params, mpc, trigger, observer, scenario.reference.state,
                               step, c.torque_limit, continuation)

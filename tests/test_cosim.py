@@ -88,7 +88,7 @@ def test_sensor_noise_is_seeded(tmp_path):
     assert np.allclose(theta / quantum, np.round(theta / quantum), atol=1e-9)
 
 
-def test_qp_failure_continues_with_stored_sequence():
+def test_qp_failure_continues_with_stored_sequence(monkeypatch):
     """A solver failure (injected: Clarabel does not fail on this QP by itself) is counted;
     the controller applies the rest of its stored sequence, then holds."""
     import cvxpy
@@ -105,7 +105,7 @@ def test_qp_failure_continues_with_stored_sequence():
     def fail(*_a, **_k):
         raise cvxpy.error.SolverError("injected")
 
-    ctrl.mpc.problem.solve = fail
+    monkeypatch.setattr(ctrl.mpc.problem, "solve", fail)  # the MPC is shared: undone after
     for k in range(1, 8):
         res = ctrl.step(k, meas)
         assert res.triggered and res.qp_failed
@@ -210,3 +210,25 @@ def test_controller_names(capsys, tmp_path):
                  "--set", "simulation.duration=5", "--out", str(tmp_path / "eh")]) == 0
     saved = json.loads((tmp_path / "eh" / "metrics.json").read_text())
     assert saved["controller"] == "eso-hetmpc" and saved["steps"] == 50
+
+
+@pytest.mark.parametrize("solver", ["DAQP", "CLARABEL"])
+def test_a_shared_mpc_gives_the_runs_of_a_fresh_one(solver):
+    """A process shares one MPC per settings where that changes no result
+    (controller.compose.shared_mpc): a run after other runs on it logs exactly what a run on
+    a freshly built MPC logs. Through CVXPY only without warm start."""
+    import controller.compose as compose
+
+    scenario = load_scenario(scenario_path("lemniscate"), [
+        "simulation.duration=12", f"controller.solver={solver}",
+        f"controller.warm_start={'false' if solver == 'CLARABEL' else 'true'}"])
+    compose._cached_mpc.cache_clear()
+    fresh = run_scenario(scenario, "hetmpc", progress=False).log
+    run_scenario(scenario.with_overrides(**{"plant.x0": 2.7}), "mpc", progress=False)
+    again = run_scenario(scenario, "hetmpc", progress=False).log
+    assert compose._cached_mpc.cache_info().hits == 2
+    pd.testing.assert_frame_equal(fresh.drop(columns="solve_ms"),
+                                  again.drop(columns="solve_ms"), check_exact=True)
+    params, c = scenario.controller_model(), scenario.controller
+    warm = c.model_copy(update={"solver": "CLARABEL", "warm_start": True})
+    assert compose.shared_mpc(params, warm, 0.1) is not compose.shared_mpc(params, warm, 0.1)
