@@ -10,6 +10,7 @@ the controller's own friction model (eq. 12: ``u = tau - Fc``).
 from __future__ import annotations
 
 import functools
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -22,7 +23,7 @@ from controller.names import OPEN_LOOP, parse_controller
 from controller.observers import DisturbanceObserver, ObserverDiverged, build_observer
 from controller.settings import FAST_SOLVER, MPCSettings
 from controller.triggers import TriggerPolicy, build_trigger
-from plant_fmu.reference import RobotParams, body_jacobian, rotation
+from plant_fmu.reference import RobotParams, body_jacobian
 
 
 @dataclass(frozen=True)
@@ -221,8 +222,10 @@ class TrackingController:
         self._update_observer(k, measurement)
         x = np.empty(6)
         x[0:3] = measurement.pose
-        # wheel-driven world velocity v = R(phi) J_r w (eq. 1 and 3)
-        x[3:6] = rotation(float(measurement.pose[2])) @ self._j_r @ measurement.wheel_speed
+        # wheel-driven world velocity v = R(phi) J_r w (eq. 1 and 3), the rotation in floats
+        ux, uy, x[5] = (self._j_r @ measurement.wheel_speed).tolist()
+        c, s = math.cos(x[2]), math.sin(x[2])
+        x[3], x[4] = c * ux - s * uy, s * ux + c * uy
         ahead = max(self.horizon, self.trigger.max_interval) + 1
         error = x - self._grid.rows(k, ahead)[0]
         index = k - self._sequence_start

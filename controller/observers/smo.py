@@ -112,7 +112,7 @@ class SlidingModeObserver(DisturbanceObserver):
         x0, y0, phi0 = z_prev.tolist()
         dx, dy, dphi = (z_new - z_prev).tolist()
         zx, zy, zphi = self.z_hat.tolist()
-        gx, gy, gp = self._gains
+        (k1x, k2x, k3x), (k1y, k2y, k3y), (k1p, k2p, k3p) = self._gains
         limit = self.exponent_limit
         cos, sin = math.cos, math.sin
         # per sub-step j: the measured pose on the straight line at j / n (eq. 27), the
@@ -123,9 +123,9 @@ class SlidingModeObserver(DisturbanceObserver):
             a = j / n
             mid = phi0 + (a + 0.5 / n) * dphi
             c, s = cos(mid), sin(mid)
-            zx += h * (c * ux - s * uy + _reaching(*gx, x0 + a * dx - zx, limit))
-            zy += h * (s * ux + c * uy + _reaching(*gy, y0 + a * dy - zy, limit))
-            zphi += h * (uw + _reaching(*gp, phi0 + a * dphi - zphi, limit))
+            zx += h * (c * ux - s * uy + _reaching(k1x, k2x, k3x, x0 + a * dx - zx, limit))
+            zy += h * (s * ux + c * uy + _reaching(k1y, k2y, k3y, y0 + a * dy - zy, limit))
+            zphi += h * (uw + _reaching(k1p, k2p, k3p, phi0 + a * dphi - zphi, limit))
         self.z_hat = np.array([zx, zy, zphi])
         self.s = z_new - self.z_hat
         # eq. (31): D^-1 = R(phi)^T with the measured heading at t
