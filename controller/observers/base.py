@@ -38,7 +38,7 @@ from typing import Annotated, ClassVar
 import numpy as np
 
 from controller.settings import NonNegative, Positive, Settings, Vector, broadcast
-from plant_fmu.reference import RobotParams, body_jacobian, rotation
+from plant_fmu.reference import RobotParams, body_jacobian
 
 __all__ = [
     "DisturbanceObserver",
@@ -174,20 +174,9 @@ class DisturbanceObserver(ABC):
         """Internal quantities checked for divergence besides the estimate."""
         return np.zeros(0)
 
-    def _interpolated_heading(self, z_prev: np.ndarray, z_new: np.ndarray,
-                              fraction: np.ndarray) -> np.ndarray:
-        """Measured heading on the straight line between the samples at ``fraction`` in
-        [0, 1] of the interval."""
-        return z_prev[2] + fraction * (z_new[2] - z_prev[2])
-
     def _body_velocity(self, w: np.ndarray) -> np.ndarray:
         """``J_r w`` (eq. 2): the wheel-driven body velocity [m/s, m/s, rad/s]."""
         return self.J_r @ w
-
-    @staticmethod
-    def _rotation(phi: float) -> np.ndarray:
-        """R(phi) of eq. (3) = D(phi) of eq. (25)."""
-        return rotation(phi)
 
     def _check_health(self, f_hat: np.ndarray) -> None:
         internal = self._internal_state()

@@ -19,6 +19,8 @@ multiplier is ``1 - w0 h`` (double), stable for ``w0 h < 2`` and monotone for ``
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydantic import Field
 
@@ -65,18 +67,31 @@ class ExtendedStateObserver(DisturbanceObserver):
         n = self.substeps
         h = dt / n
         w0 = self.bandwidth
-        u = self._body_velocity(w)
-        fractions = np.arange(n) / n
-        phi_mid = self._interpolated_heading(z_prev, z_new, fractions + 0.5 / n)
-        delta = z_new - z_prev
-        z_hat, d_hat = self.z_hat, self.d_hat
+        gain_z, gain_d = 2.0 * w0, w0 * w0
+        ux, uy, uw = self._body_velocity(w).tolist()  # J_r w, body frame
+        x0, y0, phi0 = z_prev.tolist()
+        dx, dy, dphi = (z_new - z_prev).tolist()
+        zx, zy, zphi = self.z_hat.tolist()
+        ddx, ddy, ddphi = self.d_hat.tolist()
+        cos, sin = math.cos, math.sin
+        # per sub-step j: the error to the measured pose on the straight line at j / n, the
+        # feed-forward R(phi) J_r w at the sub-step's midpoint heading, then both equations
+        # of the module docstring per axis, in floats (as the SMO's, see there)
         for j in range(n):
-            e = z_prev + fractions[j] * delta - z_hat  # measured (interpolated) minus estimate
-            z_hat = z_hat + h * (self._rotation(phi_mid[j]) @ u + d_hat + 2.0 * w0 * e)
-            d_hat = d_hat + h * (w0 * w0 * e)
-        self.z_hat, self.d_hat = z_hat, d_hat
-        self.error = z_new - z_hat
-        return self._rotation(z_new[2]).T @ d_hat
+            a = j / n
+            mid = phi0 + (a + 0.5 / n) * dphi
+            c, s = cos(mid), sin(mid)
+            ex, ey, ephi = x0 + a * dx - zx, y0 + a * dy - zy, phi0 + a * dphi - zphi
+            zx += h * (c * ux - s * uy + ddx + gain_z * ex)
+            zy += h * (s * ux + c * uy + ddy + gain_z * ey)
+            zphi += h * (uw + ddphi + gain_z * ephi)
+            ddx += h * (gain_d * ex)
+            ddy += h * (gain_d * ey)
+            ddphi += h * (gain_d * ephi)
+        self.z_hat, self.d_hat = np.array([zx, zy, zphi]), np.array([ddx, ddy, ddphi])
+        self.error = z_new - self.z_hat
+        c, s = cos(z_new[2]), sin(z_new[2])  # f_hat = R(phi)^T d_hat
+        return np.array([c * ddx + s * ddy, c * ddy - s * ddx, ddphi])
 
     def _internal_state(self) -> np.ndarray:
         return np.concatenate([self.error, self.d_hat])
