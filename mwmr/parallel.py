@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -131,6 +132,24 @@ def _lost(exc: BaseException) -> dict:
                      f"job {allowed} times: distributed.scheduler.allowed-failures); {exc}"}
 
 
+def _local_cluster(workers: int):
+    """A local Dask cluster of single-threaded worker processes (docs/design.md §5.5).
+
+    Where the platform forks (Linux), the workers are forked from this process after the
+    simulation's modules are imported here, so they start with them: a spawned worker
+    imports the numerical stack first, 2-5 s, as long as a dozen runs of a study.
+    """
+    import dask
+    from dask.distributed import LocalCluster
+
+    import mwmr.master  # noqa: F401  (the task's modules, inherited by forked workers)
+
+    method = "fork" if sys.platform == "linux" else "spawn"
+    with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address=":0")
+
+
 def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None = None,
              progress: bool = True, keep_logs: bool = False, desc: str = "runs",
              on_result: Callable[[int, dict], None] | None = None,
@@ -189,12 +208,11 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
             for i, a in enumerate(args):
                 arrived(i, task(*a[:4], str(fmu), a[4]))
             return results
-        from dask.distributed import Client, KilledWorker, LocalCluster, as_completed
+        from dask.distributed import Client, KilledWorker, as_completed
 
         cluster = None
         if scheduler is None:
-            cluster = LocalCluster(n_workers=min(workers, len(jobs)), threads_per_worker=1,
-                                   processes=True, dashboard_address=":0")
+            cluster = _local_cluster(min(workers, len(jobs)))
         try:
             client = Client(scheduler or cluster, timeout=CONNECT_TIMEOUT_S)
         except (OSError, TimeoutError) as exc:

@@ -4,7 +4,9 @@ A run holds an exclusive lock on its folder while it runs (a second run into the
 folder is refused at once, naming the holder); before it writes, it removes what an earlier
 run left under the names it writes itself, so old results never stand beside new ones.
 The lock is an ``flock`` on ``.mwmr.lock`` in the folder: the operating system releases it
-when the process ends, however it ends.
+when the process ends, however it ends. A process forked while it holds one (a local Dask
+worker, :mod:`mwmr.parallel`) closes its copy of the descriptor at once, so that only the
+run's own process holds the lock.
 """
 
 from __future__ import annotations
@@ -17,6 +19,19 @@ from contextlib import contextmanager
 from pathlib import Path
 
 LOCK_NAME = ".mwmr.lock"
+
+_held: set[int] = set()
+"""Descriptors of the locks this process holds."""
+
+
+def _close_held_in_child() -> None:
+    # closing (not unlocking: that would release the parent's lock) the inherited copies
+    for fd in _held:
+        os.close(fd)
+    _held.clear()
+
+
+os.register_at_fork(after_in_child=_close_held_in_child)
 
 
 class OutputError(Exception):
@@ -80,6 +95,7 @@ def run_folder(path: Path, outputs: Iterable[str]) -> Iterator[Path]:
             holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "unknown"
             raise FolderBusy(f"{path}: in use by another run ({holder}); choose another "
                              "--out or wait for it to end") from None
+        _held.add(fd)
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"pid {os.getpid()}: {' '.join(sys.argv)}\n".encode(), 0)
         try:
@@ -91,4 +107,5 @@ def run_folder(path: Path, outputs: Iterable[str]) -> Iterator[Path]:
                               f"{exc.strerror}") from None
         yield path
     finally:
+        _held.discard(fd)
         os.close(fd)  # releases the lock

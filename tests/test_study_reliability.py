@@ -123,3 +123,41 @@ def test_a_second_study_into_a_busy_folder_is_refused(tmp_path, study):
                               "--quiet", "--out", str(tmp_path)], capture_output=True,
                              text=True, timeout=60)
     assert out.returncode == 2 and "in use by another run" in out.stderr
+
+
+def _imported() -> bool:
+    return "cvxpy" in sys.modules and "mwmr.master" in sys.modules
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="workers are forked on Linux only")
+def test_local_workers_start_with_the_simulation_imported():
+    """Local workers are forked after the simulation's modules are imported (a spawned one
+    imports them first, seconds per worker): before any task they have them."""
+    from dask.distributed import Client
+
+    from mwmr.parallel import _local_cluster
+
+    with _local_cluster(2) as cluster, Client(cluster) as client:
+        assert all(client.run(_imported).values())
+
+
+def test_a_forked_process_does_not_hold_the_run_folders_lock(tmp_path):
+    """A process forked while a run holds its folder (a local worker) closes its copy of
+    the lock: once the run ends, the folder is free although the child still lives."""
+    from mwmr.runfolder import FolderBusy, run_folder
+
+    read, write = os.pipe()
+    with run_folder(tmp_path / "R", []):
+        pid = os.fork()
+        if pid == 0:  # the child: wait until the parent has released the folder
+            os.read(read, 1)
+            os._exit(0)
+        with pytest.raises(FolderBusy):   # the parent itself still holds it, as before
+            with run_folder(tmp_path / "R", []):
+                pass
+    try:
+        with run_folder(tmp_path / "R", []):
+            pass
+    finally:
+        os.write(write, b"x")
+        os.waitpid(pid, 0)
