@@ -70,16 +70,25 @@ class Sensors:
         Seed of the noise.
     """
 
+    BLOCK = 1024
+    """Samples of pose noise drawn at once (the same numbers as one draw per sample)."""
+
     def __init__(self, pose_noise, encoder_counts: int, step: float, seed: int) -> None:
         self.pose_noise = np.asarray(pose_noise, dtype=float)
         self.resolution = 2 * np.pi / encoder_counts if encoder_counts else 0.0
         self.step = step
         self.rng = np.random.default_rng(seed)
         self._theta_prev: np.ndarray | None = None
+        self._noise = np.zeros((0, 3))
+        self._next = 0
 
     def measure(self, outputs: np.ndarray) -> Measurement:
         """Turn the FMU's outputs (in OUTPUTS order) into a measurement."""
-        pose = outputs[0:3] + self.pose_noise * self.rng.standard_normal(3)
+        if self._next == len(self._noise):
+            self._noise = self.pose_noise * self.rng.standard_normal((self.BLOCK, 3))
+            self._next = 0
+        pose = outputs[0:3] + self._noise[self._next]
+        self._next += 1
         w = outputs[6:10]
         theta = outputs[10:14]
         if self.resolution:
