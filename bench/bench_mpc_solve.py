@@ -6,8 +6,11 @@ wall times (median, p95, max) for the euler (eq. 16) and zoh discretizations and
 ``controller.solver``: CLARABEL through CVXPY (the reference, ``problem.solve``) and DAQP on
 the condensed QP (docs/design.md §4.2a; the solver's own time is the ``daqp.solve`` call).
 The ratio ``MPC.solve / solver`` is the project's cost around the solver (goal <= 3x for
-DAQP). Then the time of ``linearize`` + ``discretize`` alone (c2d, expm, closed form) and
-the constructor (canonicalization) time.
+DAQP), both medians over the same closed-loop QPs in one run. For DAQP the time of
+``MPC.solve`` is then split, on the same QPs again: the model (``DiscreteModel``), the
+condensing and mapping back (``CondensedQP.solve`` without its ``daqp.solve`` calls), DAQP,
+and the rest (input checks, reference, ``MPCSolution``). Then the time of ``linearize`` +
+``discretize`` alone (c2d, expm, closed form) and the constructor (canonicalization) time.
 
     /work/venv/bin/python bench/bench_mpc_solve.py [--solves 500] [--sensitivity]
 
@@ -27,7 +30,7 @@ from scipy.integrate import solve_ivp
 from threadpoolctl import threadpool_limits
 
 from controller.model import DiscreteModel, discretize, linearize
-from controller.mpc import MPC
+from controller.mpc import DAQP_PRIMAL_TOL, MPC
 from controller.settings import MPCSettings
 from plant_fmu.reference import RobotParams, state_derivative, wheel_matrix
 from scenarios.loader import load_scenario, scenario_path
@@ -49,9 +52,10 @@ def closed_loop(params: RobotParams, settings: MPCSettings, solves: int,
     state = np.zeros(10)
     state[0] = 2.5
     u_prev = np.zeros(4)
-    solve_ms, call_ms, errors, failures = [], [], [], 0
+    solve_ms, call_ms, errors, failures, inputs = [], [], [], 0, []
     for k in range(solves):
         t = k * T
+        inputs.append((state[:6].copy(), lemniscate(t + T * np.arange(1, n + 1)), u_prev))
         c0 = time.perf_counter()
         sol = mpc.solve(state[:6], lemniscate(t + T * np.arange(1, n + 1)), u_prev)
         call_ms.append((time.perf_counter() - c0) * 1e3)
@@ -69,7 +73,32 @@ def closed_loop(params: RobotParams, settings: MPCSettings, solves: int,
         u_prev = u
         errors.append(state[:3] - lemniscate(t + T)[:3])
     return {"build_ms": build_ms, "solve_ms": np.array(solve_ms), "call_ms": np.array(call_ms),
-            "errors": np.array(errors), "failures": failures}
+            "errors": np.array(errors), "failures": failures, "mpc": mpc, "inputs": inputs}
+
+
+def breakdown(mpc: MPC, inputs: list[tuple]) -> None:
+    """Median wall time per part of ``MPC.solve`` on the fast path, re-solving ``inputs``."""
+    assert mpc.condensed is not None
+    parts: dict[str, list[float]] = {"MPC.solve": [], "model": [], "condensed": [], "daqp": []}
+    for x0, reference, u_prev in inputs:
+        t0 = time.perf_counter()
+        mpc.solve(x0, reference, u_prev)
+        t1 = time.perf_counter()
+        G, H = mpc._model(float(x0[2]), float(x0[5]))
+        t2 = time.perf_counter()
+        d = np.zeros(6)
+        values = [G, H, x0, mpc.tracked_reference(reference, d).T, u_prev[:, None], d[:, None]]
+        t3 = time.perf_counter()
+        out = mpc.condensed.solve(values, primal_tol=DAQP_PRIMAL_TOL)
+        t4 = time.perf_counter()
+        for key, value in (("MPC.solve", t1 - t0), ("model", t2 - t1), ("condensed", t4 - t3),
+                           ("daqp", out.solve_ms * 1e-3)):
+            parts[key].append(value * 1e6)
+    med = {key: float(np.median(v)) for key, v in parts.items()}
+    print(f"  split (us, medians): model {med['model']:.1f}, condensing + mapping back "
+          f"{med['condensed'] - med['daqp']:.1f}, daqp.solve {med['daqp']:.1f}, rest "
+          f"{med['MPC.solve'] - med['model'] - med['condensed']:.1f} "
+          f"(MPC.solve {med['MPC.solve']:.1f})")
 
 
 def stats(ms: np.ndarray) -> str:
@@ -156,6 +185,8 @@ def main() -> None:
         print(f"  solver         {stats(r['solve_ms'])}")  # type: ignore[arg-type]
         print(f"  MPC.solve      {stats(r['call_ms'])}   "  # type: ignore[arg-type]
               f"median ratio MPC.solve / solver {ratio:.2f}")
+        if solver == "DAQP":
+            breakdown(r["mpc"], r["inputs"])  # type: ignore[arg-type]
     print()
     time_model(params)
     if args.sensitivity:

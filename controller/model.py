@@ -21,6 +21,8 @@ is either the paper's forward Euler (eq. 16) or an exact zero-order hold of the 
 
 from __future__ import annotations
 
+import cmath
+
 import numpy as np
 import scipy.linalg
 
@@ -151,7 +153,7 @@ def discretize(
 def _phi_functions(z: complex, T: float) -> tuple[complex, complex, complex]:
     """``(exp(z), T phi1(z), T^2 phi2(z))`` with ``phi1(z) = (e^z - 1)/z`` and
     ``phi2(z) = (e^z - 1 - z)/z^2`` (their Taylor series near 0, where both cancel)."""
-    e = complex(np.exp(z))
+    e = cmath.exp(z)
     if abs(z) < 0.1:  # series to z^8: truncation below 1e-15 relative
         term, p1, p2 = 1.0 + 0j, 0j, 0j
         for k in range(9):
@@ -160,12 +162,6 @@ def _phi_functions(z: complex, T: float) -> tuple[complex, complex, complex]:
             term *= z / (k + 1)
         return e, T * p1, T * T * p2
     return e, T * (e - 1.0) / z, T * T * (e - 1.0 - z) / (z * z)
-
-
-def _planar(w: complex, yaw: complex) -> np.ndarray:
-    """3x3 ``[[Re w, -Im w, 0], [Im w, Re w, 0], [0, 0, yaw]]``: multiplication of the planar
-    vector ``vx + i vy`` by ``w``, and of the yaw component by ``yaw`` (real)."""
-    return np.array([[w.real, -w.imag, 0.0], [w.imag, w.real, 0.0], [0.0, 0.0, yaw.real]])
 
 
 class DiscreteModel:
@@ -209,8 +205,15 @@ class DiscreteModel:
         self._viscous = viscous_matrix(p)
         self._c = gyro_coefficient(p)
         v = np.diag(self._viscous)  # V is diagonal (viscous_matrix)
-        self._v_xy, self._v_phi = float(v[0]), float(v[2])
-        self._b0 = input_matrix(0.0, p)
+        self._v_xy = float(v[0])
+        b0 = input_matrix(0.0, p)
+        # "zoh-closed": the yaw channel is constant; the planar one acts on vx + i vy
+        e3, p13, p23 = (z.real for z in _phi_functions(complex(-float(v[2]) * self.T), self.T))
+        self._z0 = b0[0] + 1j * b0[1]
+        self._g0 = np.eye(N_X)
+        self._g0[2, 5], self._g0[5, 5] = p13, e3
+        self._h0 = np.zeros((N_X, N_U))
+        self._h0[2], self._h0[5] = p23 * b0[2], p13 * b0[2]
 
     def linearized(self, phi: float, vphi: float) -> tuple[np.ndarray, np.ndarray]:
         """``(A, B)`` of :func:`linearize` at heading ``phi`` and yaw rate ``vphi``."""
@@ -226,16 +229,14 @@ class DiscreteModel:
         if self.method != "zoh-closed":
             return discretize(*self.linearized(phi, vphi), self.T, self.method)
         T = self.T
-        b_v = rotation(phi) @ self._b0
         e, p1, p2 = _phi_functions(complex(-self._v_xy * T, self._c * vphi * T), T)
-        e3, p13, p23 = _phi_functions(complex(-self._v_phi * T), T)
-        phi1 = _planar(p1, p13)
-        G = np.eye(N_X)
-        G[0:3, 3:6] = phi1
-        G[3:6, 3:6] = _planar(e, e3)
-        H = np.zeros((N_X, N_U))
-        H[0:3] = _planar(p2, p23) @ b_v
-        H[3:6] = phi1 @ b_v
+        turn = cmath.exp(1j * phi)  # R(phi) on vx + i vy
+        G = self._g0.copy()
+        G[0, 3], G[0, 4], G[1, 3], G[1, 4] = p1.real, -p1.imag, p1.imag, p1.real
+        G[3, 3], G[3, 4], G[4, 3], G[4, 4] = e.real, -e.imag, e.imag, e.real
+        H = self._h0.copy()
+        H[0:2] = (p2 * turn * self._z0).view(float).reshape(N_U, 2).T
+        H[3:5] = (p1 * turn * self._z0).view(float).reshape(N_U, 2).T
         return G, H
 
 

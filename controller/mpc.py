@@ -33,6 +33,7 @@ Choices the paper leaves open (docs/design.md §4.2 and §7):
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -207,15 +208,22 @@ class MPC:
         f_hat: np.ndarray | None,
     ) -> str | None:
         """The reason why the inputs are unusable (non-finite), or None; a wrong shape is a
-        programming error and raises ``ValueError``."""
+        programming error and raises ``ValueError``. One sum per input when all are finite
+        (a sum is finite unless an entry is not, or it overflows: then each is checked)."""
         n = self.settings.horizon
-        for name, value, shape in (("x0", x0, (N_X,)), ("reference", reference, (n, N_X)),
-                                   ("u_prev", u_prev, (N_U,)), ("f_hat", f_hat, (3,))):
+        inputs = (("x0", x0, (N_X,)), ("reference", reference, (n, N_X)),
+                  ("u_prev", u_prev, (N_U,)), ("f_hat", f_hat, (3,)))
+        total = 0.0
+        for name, value, shape in inputs:
             if value is None:
                 continue
             if value.shape != shape:
                 raise ValueError(f"MPC.solve: {name} has shape {value.shape}, expected {shape}")
-            if not np.all(np.isfinite(value)):
+            total += value.sum()
+        if math.isfinite(total):
+            return None
+        for name, value, _ in inputs:
+            if value is not None and not np.isfinite(value).all():
                 return f"invalid input: {name} has non-finite entries"
         return None
 
@@ -272,12 +280,13 @@ class MPC:
         s = self.settings
         G, H = self._model(float(x0[2]), float(x0[5]))
         d = disturbance_offset(float(x0[2]), f, self.step)
+        # the parameters' values, d broadcast over the horizon
         values = [G, H, x0, self.tracked_reference(reference, d).T, u_prev[:, None],
-                  np.tile(d[:, None], (1, s.horizon))]
+                  d[:, None]]
         if self.condensed is not None:
             return self._solve_condensed(values, G, H, d)
         for parameter, value in zip(self._params, values, strict=True):
-            parameter.value = value
+            parameter.value = np.broadcast_to(value, parameter.shape)
 
         t0 = time.perf_counter()
         try:
@@ -315,13 +324,12 @@ class MPC:
             reason = DAQP_EXIT_FLAGS.get(out.flag, "unknown")
             return self._fail(f"solver status: DAQP exit flag {out.flag} ({reason})",
                               out.solve_ms)
-        u, x_pred, slack = (out.values[v.id] for v in (self._U, self._X, self._S))
-        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(x_pred))
-                and np.isfinite(out.cost)):
+        if not out.finite:
             return self._fail("non-finite solution (DAQP exit flag 1)", out.solve_ms)
+        u, x_pred, slack = (out.values[v.id] for v in (self._U, self._X, self._S))
         return MPCSolution(ok=True, status=cp.OPTIMAL, solve_ms=out.solve_ms, u=u.T,
                            x_pred=x_pred.T, cost=out.cost,
-                           max_slack=max(float(np.max(slack)), 0.0), G=G, H=H, d=d)
+                           max_slack=max(float(slack.max()), 0.0), G=G, H=H, d=d)
 
     def tracked_reference(self, reference: np.ndarray, d: np.ndarray) -> np.ndarray:
         """The reference the QP tracks: with ``shift_velocity_reference``, the wheel-driven
