@@ -261,9 +261,11 @@ class CondensedQP:
         # each affine map reads a few parameters (x0, the reference, ...): their entries of
         # theta, gathered per solve into a buffer
         self._maps = []
-        for m in (map_b, map_g, qw_map):  # -> _b, R[:, nd], the last row of pw_aug
+        self._qw = self._pw_aug[-1, :-1]  # the gradient's map writes the last row
+        for m, out in ((map_b, self._b), (map_g, self._R[:, nd]), (qw_map, self._qw)):
             used = np.flatnonzero(m.any(axis=0))
-            self._maps.append((np.ascontiguousarray(m[:, used]), used, np.empty(used.size)))
+            self._maps.append((np.ascontiguousarray(m[:, used]), used, np.empty(used.size),
+                               out))
         self._upper = self._b[:nu].reshape(-1, nk)
         self._lower = self._b[nu:nu + nl].reshape(-1, nk)
         self._rhs = self._b[nu + nl:nu + nl + ngen]
@@ -277,6 +279,13 @@ class CondensedQP:
         self._bu = np.empty(nd + ngen)
         self._bl = np.full(nd + ngen, -DAQP_INF)
         self._kk = np.ones(nd + 1)
+        # views of the buffers, taken once
+        j2, h2 = self._j2, self._h2
+        self._slices = (
+            self._pw_aug[:-1, -1], self._lower[:, nd:], j2[nx + nd:-1, nd], h2[:nd, :nd],
+            h2[:nd, nd], j2[:-1, :nd], j2[:-1, nd], self._upper[:, :nd], self._bu[:nd],
+            self._lower[:, :nd], self._bl[:nd], self._bu[nd:])
+        self._qw_lin = self._qw[nx + nd:]
         self._n = (nx, nd, nk)
 
         # the maps must reproduce CVXPY's own data at the current values (at a random w)
@@ -304,15 +313,15 @@ class CondensedQP:
     def _condense(self) -> None:
         """Evaluate the maps at ``self._theta`` and condense: ``x = Gamma k + g`` in
         ``self._x`` and the fixed-slack QP in ``_hq, _fq, _aq, _bu, _bl``."""
-        nx, nd, nk = self._n
+        (qw_col, lower_lin, k_lin, hq, fq, j2_kd, j2_one, upper_kd, bu_kd, lower_kd, bl_kd,
+         bu_gen) = self._slices
         th = self._theta
-        for (matrix, used, entries), out in zip(
-                self._maps, (self._b, self._R[:, nd], self._pw_aug[-1, :-1]), strict=True):
-            np.take(th, used, out=entries)
+        for matrix, used, entries, out in self._maps:
+            th.take(used, out=entries)
             np.dot(matrix, entries, out=out)
-        self._pw_aug[:-1, -1] = self._pw_aug[-1, :-1]
+        qw_col[:] = self._qw
         vals = self._s_values
-        np.take(self._theta, self._s_col, out=vals)
+        th.take(self._s_col, out=vals)
         vals *= self._s_coef
         vals += self._s_base
         self._system[self._s_index] = vals
@@ -320,16 +329,16 @@ class CondensedQP:
         for n_block, x_used, x_out, r_out in self._stages:
             np.matmul(n_block, x_used, out=x_out)
             x_out += r_out
-        np.maximum.reduce(self._lower[:, nd:], axis=0, out=self._j2[nx + nd:-1, nd])
+        np.maximum.reduce(lower_lin, axis=0, out=k_lin)  # the slacks at their lower bounds
         np.matmul(self._pw_aug, self._j2, out=self._pj)
         np.matmul(self._j2.T, self._pj, out=self._h2)
-        np.copyto(self._hq, self._h2[:nd, :nd])
-        np.copyto(self._fq, self._h2[:nd, nd])
-        np.matmul(self._cg, self._j2[:-1, :nd], out=self._aq)
-        np.matmul(self._cg, self._j2[:-1, nd], out=self._offset)
-        np.minimum.reduce(self._upper[:, :nd], axis=0, out=self._bu[:nd])
-        np.maximum.reduce(self._lower[:, :nd], axis=0, out=self._bl[:nd])
-        np.subtract(self._rhs, self._offset, out=self._bu[nd:])
+        np.copyto(self._hq, hq)
+        np.copyto(self._fq, fq)
+        np.matmul(self._cg, j2_kd, out=self._aq)
+        np.matmul(self._cg, j2_one, out=self._offset)
+        np.minimum.reduce(upper_kd, axis=0, out=bu_kd)
+        np.maximum.reduce(lower_kd, axis=0, out=bl_kd)
+        np.subtract(self._rhs, self._offset, out=bu_gen)
 
     def solve(self, values: list[np.ndarray], **settings: float) -> CondensedSolution:
         """Solve for the given parameter values, without touching the CVXPY parameters.
@@ -358,15 +367,15 @@ class CondensedQP:
         for view, value in zip(self._views, values, strict=True):
             view[...] = value
         self._condense()
-        nx, nd, nk = self._n
+        nd = self._n[1]
         elapsed = 0.0
         if self._fixed_slacks:
             t0 = time.perf_counter()
             k, _, flag, info = daqp.solve(self._hq, self._fq, self._aq, self._bu, self._bl,
                                           **settings)
             elapsed = time.perf_counter() - t0
-            qw_lin = self._pw_aug[-1, nx + nd:-1]
             if flag == 1:
+                qw_lin = self._qw_lin
                 reduced = self._ck_lin_t @ info["lam"][nd:] + qw_lin
                 if reduced.min() >= -REDUCED_COST_TOL * max(1.0, np.abs(qw_lin).max()):
                     self._kk[:nd] = k
@@ -380,7 +389,7 @@ class CondensedQP:
         ngen = self._rhs.size
         hc = np.zeros((nk, nk))
         hc[:nd, :nd] = self._hq
-        fc = np.concatenate([self._fq, self._pw_aug[-1, nx + nd:-1]])
+        fc = np.concatenate([self._fq, self._qw_lin])
         ac = np.hstack([self._aq, self._ck_lin_t.T])
         gen = self._rhs - self._cg[:, :nx] @ self._x[:, nd]
         bu = np.concatenate([self._upper.min(axis=0), gen])

@@ -148,6 +148,45 @@ def test_fast_path_follows_the_compiled_problem() -> None:
     assert b.cost == pytest.approx(a.cost, rel=1e-8)
 
 
+def test_condensed_qp_on_arbitrary_parameters() -> None:
+    # CondensedQP.solve reads the QP from CVXPY's map, not from the model: on dense random
+    # G, H (every entry of the state equalities moving), a disturbance offset differing per
+    # step and random references it solves what CVXPY + Clarabel solves; a value may also be
+    # given broadcastable to its parameter's shape (MPC.solve passes d as (6, 1)).
+    rng = np.random.default_rng(7)
+    fast = MPC(RobotParams(), MPCSettings(solver="DAQP", v_max=0.3))
+    ref = tight_reference(MPCSettings(v_max=0.3))
+    for trial in range(10):
+        d = 0.01 * rng.standard_normal((6, 1 if trial % 2 else 5))
+        values = [np.eye(6) + 0.1 * rng.standard_normal((6, 6)), 0.1 * rng.standard_normal((6, 4)),
+                  rng.standard_normal(6) * [1, 1, 1, 0.2, 0.2, 0.2], rng.standard_normal((6, 5)),
+                  0.3 * rng.standard_normal((4, 1)), d]
+        out = fast.condensed.solve(values, primal_tol=1e-9)
+        for parameter, value in zip(ref._params, values, strict=True):
+            parameter.value = np.broadcast_to(value, parameter.shape)
+        ref.problem.solve(solver="CLARABEL")
+        assert out.flag == 1 and out.finite and ref.problem.status == "optimal"
+        for mine, theirs in zip((fast._U, fast._X, fast._S), (ref._U, ref._X, ref._S),
+                                strict=True):
+            np.testing.assert_allclose(out.values[mine.id], theirs.value, rtol=0, atol=1e-6)
+        assert out.cost == pytest.approx(ref.problem.value, rel=1e-7)
+
+
+def test_large_finite_inputs_are_not_reported_non_finite() -> None:
+    # The input check sums each input (cheap); a sum that overflows falls back to checking
+    # each entry, so finite inputs whose sum is inf are not called non-finite.
+    fast = MPC(RobotParams(), MPCSettings(solver="DAQP"))
+    x0 = np.array([1.0, 0.5, 0.3, 0.1, 0.0, 0.05])
+    reference = np.tile(x0, (5, 1))
+    reference[:, 0] = 1e308
+    with np.errstate(all="ignore"):  # the sums and then the QP overflow
+        sol = fast.solve(x0, reference, np.zeros(4))
+        assert "non-finite entries" not in sol.status
+        reference[2, 1] = np.inf
+        assert fast.solve(x0, reference, np.zeros(4)).status == (
+            "invalid input: reference has non-finite entries")
+
+
 def test_failures_are_reported_not_raised(monkeypatch: pytest.MonkeyPatch) -> None:
     fast = MPC(RobotParams(), MPCSettings(solver="DAQP"))
     x0 = np.array([1.0, 0.5, 0.3, 0.1, 0.0, 0.05])
