@@ -179,7 +179,10 @@ class DiscreteModel:
       ``-mu = -(V_xx - i c vphi0)`` and on ``vphi`` by ``-V_phiphi``, so the ZOH is
       ``G = [[E, Phi1], [0, exp(-M T)]]``, ``H = [[Phi2 B_v], [Phi1 B_v]]`` with
       ``Phi1 = int_0^T exp(-M s) ds = T phi1(-mu T)`` and
-      ``Phi2 = int_0^T Phi1(s) ds = T^2 phi2(-mu T)`` per channel.
+      ``Phi2 = int_0^T Phi1(s) ds = T^2 phi2(-mu T)`` per channel;
+    * per call only the planar channel is evaluated (the yaw channel is constant) and
+      ``R(phi) B0`` is the complex product ``e^{i phi} (B0_x + i B0_y)``, written into
+      copies of cached matrices.
 
     ``"zoh-closed"`` is not the default: rounding-level differences in the first torques
     change SMO-HETMPC's run through the switching term ``K3 sgn(s)`` of eq. (28) at
