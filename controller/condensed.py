@@ -82,6 +82,7 @@ class CondensedQP:
 
     def __init__(self, problem: cp.Problem, parameters: list[cp.Parameter],
                  states: cp.Variable, kept: list[cp.Variable]) -> None:
+        self._args = (problem, parameters, states, kept)
         data, _, _ = problem.get_problem_data(cp.CLARABEL, enforce_dpp=True)
         prog = data["param_prob"]
         dims = prog.cone_dims
@@ -102,7 +103,6 @@ class CondensedQP:
         for i, start in zip(order, starts[:-1], strict=True):
             p = slots[i][1]
             self._views[i] = self._theta[start:start + p.size].reshape(p.shape, order="F")
-        self._parameters = [p for _, p in slots]
 
         def cols(var: cp.Variable) -> np.ndarray:
             start = prog.var_id_to_col[var.id]
@@ -289,7 +289,7 @@ class CondensedQP:
         self._n = (nx, nd, nk)
 
         # the maps must reproduce CVXPY's own data at the current values (at a random w)
-        for view, p in zip(self._views, self._parameters, strict=True):
+        for view, p in zip(self._views, parameters, strict=True):
             view[...] = p.value
         th = self._theta
         P_ref, q_ref, d_ref, A_ref, b_ref = prog.apply_parameters(quad_obj=True)
@@ -310,9 +310,14 @@ class CondensedQP:
             raise ValueError(f"CondensedQP: the extracted maps do not match CVXPY's data "
                              f"{checks}")
 
+    def __reduce__(self) -> tuple:
+        """Pickled as its construction: its buffers are views of each other."""
+        return (CondensedQP, self._args)
+
     def _condense(self) -> None:
-        """Evaluate the maps at ``self._theta`` and condense: ``x = Gamma k + g`` in
-        ``self._x`` and the fixed-slack QP in ``_hq, _fq, _aq, _bu, _bl``."""
+        """Evaluate the maps at ``self._theta`` and condense (docs/design.md §4.2a):
+        ``[Gamma, g]`` in ``self._x`` and the fixed-slack QP in ``_hq, _fq, _aq, _bu, _bl``
+        (Hessian, gradient, general rows, upper and lower bounds: simple bounds first)."""
         (qw_col, lower_lin, k_lin, hq, fq, j2_kd, j2_one, upper_kd, bu_kd, lower_kd, bl_kd,
          bu_gen) = self._slices
         th = self._theta

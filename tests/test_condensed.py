@@ -12,6 +12,7 @@ outside it.
 from __future__ import annotations
 
 import functools
+import pickle
 
 import daqp
 import numpy as np
@@ -170,6 +171,21 @@ def test_condensed_qp_on_arbitrary_parameters() -> None:
                                 strict=True):
             np.testing.assert_allclose(out.values[mine.id], theirs.value, rtol=0, atol=1e-6)
         assert out.cost == pytest.approx(ref.problem.value, rel=1e-7)
+
+
+def test_fast_path_survives_pickle() -> None:
+    # The condensed QP's buffers are views of each other (pickled one by one they would be
+    # independent arrays); a pickled MPC (sent to a Dask worker) must solve the same.
+    fast = MPC(RobotParams(), MPCSettings(solver="DAQP"))
+    x0 = np.array([1.0, 0.5, 0.3, 0.1, 0.0, 0.05])
+    fast.solve(x0, np.tile(x0, (5, 1)), np.zeros(4))
+    copied = pickle.loads(pickle.dumps(fast))
+    reference = np.tile(x0 + 0.1, (5, 1))
+    expected = fast.solve(x0, reference, np.zeros(4))
+    sol = copied.solve(x0, reference, np.zeros(4))
+    assert sol.ok
+    np.testing.assert_array_equal(sol.u, expected.u)
+    np.testing.assert_array_equal(sol.x_pred, expected.x_pred)
 
 
 def test_large_finite_inputs_are_not_reported_non_finite() -> None:
