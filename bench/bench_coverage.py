@@ -5,20 +5,22 @@ Run by hand: ``python bench/bench_coverage.py [--seeds 40] [--jobs 2] [--cases .
 For each case and seed a 60 s, 100 Hz excitation log (``scenarios/excitation.toml``) with
 1 mm / 0.002 rad pose noise and 4096-count encoders is identified; printed per case and
 parameter: how often ``ci95`` and ``ci95_nominal`` contain the truth, the mean relative
-error, and how often the residual analysis found the model adequate. Targets: ``fmu``
-85-100 % per parameter; the mild mismatches ``continuous-zoh`` and ``jitter`` >= 80 % per
-parameter, or the verdict flags the model inadequate; ``stribeck-coulomb`` likewise.
+error, and how often the residual analysis found the model adequate. Targets: ``fmu`` and
+``continuous-cubic`` 85-100 % per parameter; the mild mismatches ``continuous-zoh`` and
+``jitter`` >= 80 % per parameter, or the verdict flags the model inadequate;
+``stribeck-coulomb`` likewise.
 
 Cases:
 
 * ``fmu``: the real FMU co-simulated by the master (robot TRUE, held torques, fitted with
   ``zoh``); per seed the sensor seed and a small random start velocity (|v| <= 2 cm/s,
   so the encoder quantization falls differently; it is a nuisance the fit eliminates);
-* ``continuous-zoh`` / ``continuous-foh``: an independent simulator,
+* ``continuous-zoh`` / ``continuous-foh`` / ``continuous-cubic``: an independent simulator,
   :func:`plant_fmu.reference.simulate_continuous` (DOP853 on the reference equations),
   of robot OTHER driven by the excitation as a continuous torque (a cubic spline through
-  its 1 ms samples), logged at 100 Hz and fitted with ``zoh`` (a mild mismatch) or
-  ``foh``; per seed the pose noise and a random encoder zero;
+  its 1 ms samples), logged at 100 Hz and fitted with ``zoh`` (a mild mismatch), ``foh``
+  (linear interpolation misses the torque's curvature, docs/design.md §6.1) or ``cubic``
+  (target as ``fmu``); per seed the pose noise and a random encoder zero;
 * ``jitter``: robot OTHER with held torques whose sampling instants jitter: row k is
   measured, and its torque applied, at ``t_k + d_k`` with ``d_k`` uniform in +-2 ms, but
   logged at ``t_k`` (:func:`plant_fmu.reference.simulate` at the true instants); fitted
@@ -60,8 +62,8 @@ COUNTS = 4096
 STEP = 0.01
 JITTER = 2e-3
 STRIBECK = TRUE.with_values({"fs": 0.04, "w_s": 0.3})
-CASES = ("fmu", "continuous-zoh", "continuous-foh", "jitter", "stribeck-coulomb",
-         "stribeck-ladder")
+CASES = ("fmu", "continuous-zoh", "continuous-foh", "continuous-cubic", "jitter",
+         "stribeck-coulomb", "stribeck-ladder")
 MISMATCHES = ("continuous-zoh", "jitter", "stribeck-coulomb")
 """The mild mismatches: coverage >= 80 % per parameter, or the verdict flags the model."""
 
@@ -207,7 +209,7 @@ def tally(rows: list[dict], cases: list[str]) -> bool:
                   f"{mean} {sd} {fixed:>6}")
             if fixed == len(sel):
                 continue   # not a parameter of the fitted model (fs without Stribeck)
-            if case == "fmu":
+            if case in ("fmu", "continuous-cubic"):
                 ok &= 85.0 <= inside <= 100.0
             elif case in MISMATCHES:
                 ok &= inside >= 80.0 or not passed or unflagged >= 80.0
@@ -222,8 +224,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--jobs", type=int, default=1, help="processes (default 1)")
     ap.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
-    ap.add_argument("--foh-seeds", type=int, default=10,
-                    help="seeds of continuous-foh (not a coverage target)")
     ap.add_argument("--rows", type=Path,
                     help="append each identification's row to this JSON-lines file")
     ap.add_argument("--tally", type=Path, nargs="+",
@@ -234,8 +234,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{len(rows)} saved identifications")
     else:
         work = [(c, s, args.seconds) for c in args.cases
-                for s in range(args.first_seed, args.first_seed
-                               + (args.foh_seeds if c == "continuous-foh" else args.seeds))]
+                for s in range(args.first_seed, args.first_seed + args.seeds)]
         t0 = time.perf_counter()
         rows = []
         with ProcessPoolExecutor(args.jobs) as pool:

@@ -3,8 +3,8 @@
 The input is a CSV with at least ``time tau1..tau4 theta1..theta4 x y phi``; the
 co-simulation master's ``log.csv`` is one (its other columns are ignored). Row k holds the
 outputs measured at ``t_k`` and the torques at ``t_k``: applied on ``[t_k, t_k+1)``
-(zero-order hold, the default) or samples of a continuous torque (first-order hold,
-:data:`INPUT_HOLDS`).
+(zero-order hold, the default) or samples of a continuous torque (first-order hold or
+cubic, :data:`INPUT_HOLDS`).
 Logs written elsewhere can be used through a column mapping ``{their name: our name}``.
 
 Every problem is an :class:`IdentificationError` whose message names the file and what is
@@ -42,10 +42,11 @@ validation part all need data; 200 rows are 2 s at 100 Hz."""
 TIME_JITTER = 1e-3
 """Largest accepted deviation of a time step from the median step, relative to it."""
 
-INPUT_HOLDS = ("zoh", "foh")
-"""``--input-hold``: how the logged torques act between samples (docs/design.md §6.1).
-``zoh``: held on ``[t_k, t_k+1)`` (what the co-simulation master and most motor drivers
-apply); ``foh``: samples of a continuous signal, linear between them."""
+INPUT_HOLDS = ("zoh", "foh", "cubic")
+"""``--input-hold``: how the logged torques act between samples (docs/design.md §6.1,
+:mod:`identification.holds`). ``zoh``: held on ``[t_k, t_k+1)`` (what the co-simulation
+master and most motor drivers apply); ``foh``: samples of a continuous signal, linear
+between them; ``cubic``: samples of a smooth signal, the cubic through the four nearest."""
 
 
 

@@ -165,7 +165,7 @@ def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, f
         :func:`~identification.regression.build_regressor`.
     forced : str, optional
         Fit only this model (``--friction``).
-    hold : {"zoh", "foh"}
+    hold : {"zoh", "foh", "cubic"}
         How the torques act between samples (docs/design.md §6.1).
 
     Returns

@@ -12,7 +12,7 @@ Pipeline (each step in its own module):
    inputs, fit %) and gives the verdict ``model_adequate``;
 5. :mod:`identification.validate` runs the model free on the held-out data (NRMSE %).
 
-The input hold (``zoh`` or ``foh``, :data:`identification.data.INPUT_HOLDS`) says how the
+The input hold (``zoh``, ``foh`` or ``cubic``, :data:`identification.data.INPUT_HOLDS`) says how the
 logged torques act between samples; it is used by the regression, the output-error
 simulation and the validation alike.
 

@@ -67,6 +67,7 @@ from scipy.stats import t as student_t
 
 from identification.data import IdentData
 from identification.derivatives import noise_std, sg, sg_window
+from identification.holds import evaluate, step_polynomials
 from identification.regression import PARAM_NAMES, Z95
 from plant_fmu.reference import BodyDynamics, Friction, RobotParams, body_jacobian, wheel_matrix
 
@@ -206,8 +207,7 @@ class BodySimulator:
                 "imt": imt, "ijt": ijt}
 
     def simulate(self, values: np.ndarray, u0: np.ndarray, tau: np.ndarray, dt: float,
-                 n_sub: int, fw: np.ndarray | None = None,
-                 tau_end: np.ndarray | None = None) -> np.ndarray:
+                 n_sub: int, fw: np.ndarray | None = None) -> np.ndarray:
         """Trajectories at the log samples.
 
         Parameters
@@ -216,8 +216,9 @@ class BodySimulator:
             Parameter sets in PARAM_NAMES order.
         u0 : ndarray, shape (3, B, S)
             Initial body velocities [m/s, m/s, rad/s].
-        tau : ndarray, shape (L-1, 4, S)
-            Torques [N m] at the start of each log step, held on it unless ``tau_end``.
+        tau : ndarray, shape (L-1, 4, S) or (L-1, K, 4, S)
+            Torques [N m] on each log step: held, or the coefficients of the input hold's
+            polynomial (:func:`identification.holds.step_polynomials`, docs/design.md §6.1).
         dt : float
             Log step [s].
         n_sub : int
@@ -225,9 +226,6 @@ class BodySimulator:
             down, at least 2).
         fw : ndarray, shape (L-1, S), optional
             Yaw-rate disturbance [rad/s] held on each step.
-        tau_end : ndarray, shape (L-1, 4, S), optional
-            Torques at the end of each step: the torque is then linear from ``tau`` to
-            ``tau_end`` over the step (first-order hold, docs/design.md §6.6).
 
         Returns
         -------
@@ -239,7 +237,10 @@ class BodySimulator:
         b, s = u0.shape[1], u0.shape[2]
         n = b * s
         prm = self.params(values, s)
-        n_steps = tau.shape[0]
+        tau = np.asarray(tau, dtype=float)
+        if tau.ndim == 3:
+            tau = tau[:, None]
+        n_steps, terms = tau.shape[0], tau.shape[1]
         half = max(n_sub // 2, 1)
         n_sub = 2 * half
         y = np.zeros((6, n))
@@ -248,22 +249,17 @@ class BodySimulator:
         mid = np.empty((n_steps, 6, n))
         out[0] = y
         h = dt / n_sub
-        def batch(x: np.ndarray) -> np.ndarray:
-            return np.repeat(np.asarray(x, dtype=float)[:, :, None, :], b,
-                             axis=2).reshape(n_steps, 4, n)
-
-        taus = batch(tau)
-        slopes = None if tau_end is None else (batch(tau_end) - taus) / dt
+        taus = np.repeat(tau[:, :, :, None, :], b, axis=3).reshape(n_steps, terms, 4, n)
         fws = None if fw is None else np.repeat(np.asarray(fw, dtype=float)[:, None, :], b,
                                                 axis=1).reshape(n_steps, n)
         for j in range(n_steps):
-            t0 = t1 = t2 = taus[j]
+            t0 = t1 = t2 = taus[j, 0]
             fj = None if fws is None else fws[j]
             for i in range(n_sub):
-                if slopes is not None:      # torque at the RK4 stage times
-                    t0 = taus[j] + (i * h) * slopes[j]
-                    t1 = t0 + (0.5 * h) * slopes[j]
-                    t2 = t0 + h * slopes[j]
+                if terms > 1:               # torque at the RK4 stage times
+                    t0 = evaluate(taus[j], i / n_sub)
+                    t1 = evaluate(taus[j], (i + 0.5) / n_sub)
+                    t2 = evaluate(taus[j], (i + 1.0) / n_sub)
                 k1 = self._rates(y, t0, prm, fj)
                 k2 = self._rates(y + (0.5 * h) * k1, t1, prm, fj)
                 k3 = self._rates(y + (0.5 * h) * k2, t1, prm, fj)
@@ -522,9 +518,8 @@ class _Problem:
         self.S, self.L = len(starts), seg_len
         self.dt, self.n_sub = data.dt, n_sub
         idx = np.asarray(starts)[:, None] + np.arange(seg_len)[None, :]            # (S, L)
-        self.tau = np.transpose(data.tau[idx[:, :-1]], (1, 2, 0))                 # (L-1, 4, S)
-        self.tau_end = (np.transpose(data.tau[idx[:, 1:]], (1, 2, 0)) if hold == "foh"
-                        else None)
+        self.tau = np.transpose(step_polynomials(data.tau, hold, idx[:, :-1]),
+                                (1, 2, 3, 0))                                     # (L-1, K, 4, S)
         self.starts = np.asarray(starts)
         self.theta = np.transpose(data.theta[idx], (1, 2, 0))                     # (L, 4, S)
         self.pose = np.transpose(data.pose[idx], (1, 2, 0))                       # (L, 3, S)
@@ -604,7 +599,7 @@ class _Problem:
             As :meth:`raw_residuals`.
         """
         states = self.sim.simulate(values[None], u0[:, None, :], self.tau, self.dt,
-                                   self.n_sub, self.fw, self.tau_end)
+                                   self.n_sub, self.fw)
         return self.raw_residuals(states)[0]
 
     def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -639,8 +634,7 @@ class _Problem:
         u0b = np.repeat(u0[:, None, :], nb, axis=1)                       # (3, B, S)
         for c in range(3):
             u0b[c, 1 + self.n_p + c] += hu[c]
-        states = self.sim.simulate(batch, u0b, self.tau, self.dt, self.n_sub, self.fw,
-                                   self.tau_end)
+        states = self.sim.simulate(batch, u0b, self.tau, self.dt, self.n_sub, self.fw)
         raw = self.raw_residuals(states)
         self.last_raw = raw[0]
         e = (raw * self.inv_sigma).reshape(nb, self.S, -1)

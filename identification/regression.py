@@ -48,6 +48,7 @@ from scipy.optimize import lsq_linear
 
 from identification.data import IdentificationError
 from identification.derivatives import acceleration_kernel, sg_window, wheel_kinematics
+from identification.holds import step_integrals, step_polynomials
 from plant_fmu.reference import IDENTIFIED, Friction, RobotParams, wheel_matrix
 
 PARAM_NAMES = IDENTIFIED
@@ -171,9 +172,8 @@ def _rows(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
     (Coulomb friction flips the acceleration at each wheel reversal; torques change every
     step), which a point-wise evaluation would turn into a bias of several per cent:
 
-    * torques: integrated exactly against g (g is linear per step), held on each step
-      (``hold = "zoh"``) or linear between the samples (``"foh"``, the weights of the
-      sampled smooth terms below);
+    * torques: integrated exactly against g (g is linear per step) as the input hold's
+      polynomial on each step (:mod:`identification.holds`: held, linear or cubic);
     * viscous term: ``int g w = -int g' theta``, from the encoder angles (trapezoid);
     * centripetal term ``vphi x u``: trapezoid-exact for linear interpolation of SG speeds;
     * Coulomb terms ``tanh(w_i / w_eps)``: on a grid ``fine`` times finer than the log, with
@@ -201,7 +201,8 @@ def _rows(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
         ``udot + phidot S u`` and the Jw column gains ``fw S u`` (``S u = [-u_y, u_x]``).
     hold : str
         How the torques act between samples (:data:`identification.data.INPUT_HOLDS`):
-        ``zoh`` held on ``[t_k, t_k+1)``, ``foh`` linear between samples.
+        ``zoh`` held on ``[t_k, t_k+1)``, ``foh`` linear between samples, ``cubic`` the
+        cubic through the four nearest samples.
 
     Returns
     -------
@@ -225,7 +226,6 @@ def _rows(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
     g = acceleration_kernel(window, dt)
     gp = np.concatenate([[0.0], g, [0.0]])
     w_smooth = dt / 6.0 * (gp[:-2] + 4.0 * gp[1:-1] + gp[2:])     # for sampled smooth terms
-    w_zoh = dt / 2.0 * (g[:-1] + g[1:])                              # for the held torques
     w_theta = 0.5 * (gp[:-2] - gp[2:])                               # int g w from theta
 
     acc = kin.udot[samples]                                          # = int g udot
@@ -235,10 +235,10 @@ def _rows(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
     cen = _windows((u[:, 2] + fw_s)[:, None] * su, w_smooth, count)   # (count, 2)
     cen_w = _windows(fw_s[:, None] * su, w_smooth, count)
     visc = _windows(theta, w_theta, count)                  # (count, 4): int g w
-    if hold == "foh":                                                # int g tau
-        tq = _windows(tau, w_smooth, count)                 # (count, 4)
-    else:
-        tq = _windows(tau, w_zoh, count)
+    # int g tau, exactly for the hold's polynomial on each step (g is linear on a step)
+    poly = step_polynomials(tau, hold)                      # (n - 1, K, 4)
+    w_tau = dt * step_integrals(g[:-1], g[1:], poly.shape[1])        # (K, window - 1)
+    tq = sum(_windows(poly[:, p], w_tau[p], count) for p in range(poly.shape[1]))
     frac = np.arange(fine) / fine
     wf = (kin.w[:-1, None, :] + (kin.w[1:] - kin.w[:-1])[:, None, :] * frac[None, :, None])
     wf = np.concatenate([wf.reshape(-1, 4), kin.w[-1:]])

@@ -25,6 +25,7 @@ import numpy as np
 
 from identification.data import IdentData
 from identification.derivatives import sg, sg_window
+from identification.holds import step_polynomials
 from identification.output_error import BodySimulator, substeps
 from identification.regression import PARAM_NAMES, default_values
 from plant_fmu.reference import RobotParams, body_jacobian
@@ -135,10 +136,9 @@ def free_run(params: RobotParams, data: IdentData, starts: np.ndarray | int,
     fw_steps = None
     if fw is not None:
         fw_steps = (0.5 * (fw[idx[:, :-1]] + fw[idx[:, 1:]])).T                # (L-1, S)
-    tau = np.transpose(data.tau[idx[:, :-1]], (1, 2, 0))                      # (L-1, 4, S)
-    tau_end = np.transpose(data.tau[idx[:, 1:]], (1, 2, 0)) if hold == "foh" else None
-    states = sim.simulate(values[None], u0.T[:, None, :], tau, data.dt, n_sub, fw_steps,
-                          tau_end)[:, :, 0, :]                                # (L, 9, S)
+    tau = np.transpose(step_polynomials(data.tau, hold, idx[:, :-1]), (1, 2, 3, 0))
+    states = sim.simulate(values[None], u0.T[:, None, :], tau, data.dt, n_sub,
+                          fw_steps)[:, :, 0, :]                               # (L, 9, S)
     states = np.transpose(states, (2, 0, 1)).reshape(-1, 9)                   # (S L, 9)
     first = np.repeat(starts, length)
     w_sim = states[:, 0:3] @ sim.dynamics.f0_r.T

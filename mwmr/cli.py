@@ -386,10 +386,11 @@ def build_parser() -> argparse.ArgumentParser:
     # stays light)
     p.add_argument("--friction", choices=("viscous", "coulomb", "stribeck"),
                    help="force this friction model (default: the least BIC of the three)")
-    p.add_argument("--input-hold", default="zoh", choices=("zoh", "foh"),
+    p.add_argument("--input-hold", default="zoh", choices=("zoh", "foh", "cubic"),
                    help="how the logged torques act between samples: zoh held (default, "
                    "the co-simulation's and most drives'), foh linear (samples of a "
-                   "continuous torque)")
+                   "continuous torque), cubic through the four nearest samples (a smooth "
+                   "torque)")
     p.add_argument("--quiet", action="store_true", help="no progress bar (shown on stderr "
                    "for logs of 50000 samples or more)")
     p.set_defaults(func=cmd_identify)

@@ -21,6 +21,7 @@ from test_identification import (
 )
 
 from identification.data import IdentificationError, from_frame, load_log
+from identification.holds import step_polynomials
 from identification.identify import format_table, identify, identify_data
 from identification.output_error import BodySimulator
 from identification.regression import PARAM_NAMES, build_regressor, default_values
@@ -54,53 +55,74 @@ def continuous_log():
     return IdentData(data.time, data.tau, data.theta, data.pose, data.dt, "continuous")
 
 
-def test_foh_simulation_and_regression_are_exact_for_linear_torques():
-    """With torques linear between samples the foh model is the plant: the simulator
-    follows an independent integration (at the RK4 accuracy of the held case, see
-    test_body_simulator_matches_reference) and the regression rows hold; zoh does not."""
-    from scipy.interpolate import make_interp_spline
+def test_holds_simulate_their_torques_exactly():
+    """Each hold's simulation follows an independent integration (DOP853) of the torque it
+    assumes at the RK4 accuracy of the held case (test_body_simulator_matches_reference):
+    foh of a torque linear between samples, cubic of a smooth one (the excitation through
+    its 1 ms samples). Linear interpolation misses the smooth torque's curvature: 1.2e-3
+    rad after 2.5 s, where cubic errs by 3e-6 (docs/design.md §6.1). The regression rows
+    hold for foh; zoh's do not."""
+    from scipy.interpolate import CubicSpline, make_interp_spline
 
     from plant_fmu.reference import simulate_continuous
 
     step = 0.01
     times = np.arange(250) * step
-    tau = excitation_torques(times)
-    states = simulate_continuous(TRUE, times, make_interp_spline(times, tau, k=1),
-                                 np.zeros(10))
+    fine = np.arange(0.0, 2.6, 1e-3)
+    smooth = CubicSpline(fine, excitation_torques(fine))
+    tau = smooth(times)
     sim = BodySimulator(TRUE)
     err = {}
-    for hold, end in (("zoh", None), ("foh", tau[1:, :, None])):
-        out = sim.simulate(default_values(TRUE)[None], np.zeros((3, 1, 1)),
-                           tau[:-1, :, None], step, 40, tau_end=end)[:, :, 0, 0]
-        theta = out[:, 3:6] @ (wheel_matrix(0.0, TRUE.a) / TRUE.r).T
-        err[hold] = np.abs(theta - states[:, 6:10]).max()
-    assert err["foh"] < 1e-4 and err["zoh"] > 30 * err["foh"], err
+    for torque, name in ((make_interp_spline(times, tau, k=1), "linear"), (smooth, "smooth")):
+        states = simulate_continuous(TRUE, times, torque, np.zeros(10))
+        for hold in ("zoh", "foh") if name == "linear" else ("foh", "cubic"):
+            out = sim.simulate(default_values(TRUE)[None], np.zeros((3, 1, 1)),
+                               step_polynomials(tau, hold)[..., None], step, 40)[:, :, 0, 0]
+            theta = out[:, 3:6] @ (wheel_matrix(0.0, TRUE.a) / TRUE.r).T
+            err[name, hold] = np.abs(theta - states[:, 6:10]).max()
+        if name == "linear":
+            linear_states = states
+    assert err["linear", "foh"] < 1e-5 and err["smooth", "cubic"] < 1e-5, err
+    assert err["smooth", "foh"] > 100 * err["smooth", "cubic"], err
+    assert err["linear", "zoh"] > 1e4 * err["linear", "foh"], err
     rel = {}
     for hold in ("zoh", "foh"):
-        reg = build_regressor(states[:, 6:10], tau, step, TRUE, hold=hold)
+        reg = build_regressor(linear_states[:, 6:10], tau, step, TRUE, hold=hold)
         rel[hold] = np.sqrt(np.mean((reg.A @ default_values(TRUE) - reg.b) ** 2)
                             / np.mean(reg.b**2))
     assert rel["foh"] < 0.01 and rel["zoh"] > 2 * rel["foh"], rel     # 0.41 % vs 1.14 %
 
 
-def test_continuous_torques_foh_fits_zoh_is_flagged(continuous_log):
-    """Continuous torques: with foh every estimate is within 0.5 % and the residuals are
-    white; with zoh (a half-step delay of the torque) the residual analysis says the model
-    does not fit, and the robust intervals widen past the nominal ones.
-
-    foh is not exact for a smooth torque: linear interpolation misses its curvature between
-    samples (about tau'' dt^2 / 12). At 4096 counts the residual analysis sees that error
-    as a small cross-correlation with the inputs (|r| ~ 0.06 against a limit of ~0.055 on
-    this log, 0.4 with zoh), so the verdict on foh is not asserted; see the README."""
+def test_continuous_torques_cubic_fits_foh_and_zoh_are_flagged(continuous_log):
+    """Continuous (smooth) torques: with cubic the residuals are white and uncorrelated with
+    the torques, the model is adequate and every interval contains the truth; with foh the
+    estimates are within 0.5 % too, but linear interpolation misses the torque's curvature
+    (on average (omega dt)^2 / 12 of a sine, docs/design.md §6.1: a residual of 7e-5 rad on
+    this log noise-free) and the calibrated cross-correlation test sees it against the
+    4096-count quantization; with zoh (a half-step delay of the torque) the residual
+    analysis says the model does not fit, and the robust intervals widen past the nominal
+    ones."""
     truth_other = dict(zip(PARAM_NAMES, default_values(OTHER), strict=True))
-    foh = identify_data(continuous_log, input_hold="foh", holdout=0.0)   # all fitted
-    for name, p in foh.parameters.items():
-        assert p.value == pytest.approx(truth_other[name], rel=0.005), name
-    assert all(p >= foh.diagnostics.p_limit for p in foh.diagnostics.whiteness_p.values())
-    zoh = identify_data(continuous_log, input_hold="zoh", holdout=0.0)
+    fits = {hold: identify_data(continuous_log, input_hold=hold, holdout=0.0)   # all fitted
+            for hold in ("cubic", "foh", "zoh")}
+    cubic, foh, zoh = fits["cubic"], fits["foh"], fits["zoh"]
+    for fit in (cubic, foh):
+        for name, p in fit.parameters.items():
+            assert p.value == pytest.approx(truth_other[name], rel=0.005), name
+        assert all(p >= fit.diagnostics.p_limit for p in fit.diagnostics.whiteness_p.values())
+    assert cubic.diagnostics.adequate, cubic.diagnostics.findings
+    for name, p in cubic.parameters.items():
+        assert p.ci95[0] <= truth_other[name] <= p.ci95[1], name
+    assert not foh.diagnostics.adequate
+    assert all("correlated with tau" in f for f in foh.diagnostics.findings)
+    encoders = ("theta1", "theta2", "theta3", "theta4")
+    ratio = {hold: max(fit.diagnostics.cross_correlation_max[c]
+                       / fit.diagnostics.cross_limit[c] for c in encoders)
+             for hold, fit in fits.items()}
+    assert ratio["foh"] > 1.5 * ratio["cubic"], ratio
     assert not zoh.diagnostics.adequate
     assert any("not white" in f for f in zoh.diagnostics.findings)
-    for c in ("theta1", "theta2", "theta3", "theta4"):
+    for c in encoders:
         assert (zoh.diagnostics.cross_correlation_max[c]
                 > 3 * foh.diagnostics.cross_correlation_max[c]), c
     jz = zoh.parameters["Jz"]
@@ -160,10 +182,10 @@ def test_cluster_intervals_cover_under_correlated_residuals():
 def test_bad_input_hold_is_refused(tmp_path, capsys):
     path = write_log(small_frame(), tmp_path / "h.csv")
     with pytest.raises(SystemExit) as exc:
-        main(["identify", str(path), "--out", str(tmp_path / "o.json"), "--input-hold", "cubic"])
+        main(["identify", str(path), "--out", str(tmp_path / "o.json"), "--input-hold", "sinc"])
     assert exc.value.code == 2 and "--input-hold" in capsys.readouterr().err
-    with pytest.raises(IdentificationError, match="h.csv: --input-hold 'cubic': expected one"):
-        identify(path, input_hold="cubic")
+    with pytest.raises(IdentificationError, match="h.csv: --input-hold 'sinc': expected one"):
+        identify(path, input_hold="sinc")
 
 
 # --------------------------------------------------------------------------- ROS 2 bags
