@@ -28,7 +28,8 @@ Cases:
 * ``stribeck-coulomb`` / ``stribeck-ladder``: the FMU as in ``fmu`` on robot STRIBECK (TRUE
   plus a mild Stribeck term, fs = 0.04 N m, w_s = 0.3 rad/s), fitted with ``zoh`` and the
   friction model forced to ``coulomb`` (the model without Stribeck: a mild mismatch) or
-  chosen by the ladder (which should pick ``stribeck``; its ``fs`` interval is tallied too).
+  chosen by the ladder (which should pick ``stribeck``; its ``fs`` and ``w_s``, refined by
+  output error, are tallied too).
   Mild: fs is a third of the mean Coulomb torque but acts only near rest; along the
   noise-free 60 s run the Stribeck torque has an RMS of 0.008 N m, 2 % of the RMS wheel
   torque (0.43 N m), as the wheels are slower than w_s in 8 % of the samples (printed by
@@ -163,11 +164,11 @@ def one(case: str, seed: int, seconds: float) -> dict:
         data = sensed(*continuous_states(seconds), seed, f"{case} seed {seed}")
         robot, hold = OTHER, case.split("-")[1]
     result = identify_data(data, input_hold=hold, friction=friction)
-    truth = dict(zip(PARAM_NAMES, default_values(robot), strict=True))
+    truth = {**dict(zip(PARAM_NAMES, default_values(robot), strict=True)), "w_s": robot.w_s}
     selection = result.model_selection
     row = {"case": case, "seed": seed, "adequate": bool(result.diagnostics.adequate),
            "chosen": selection["chosen"],
-           "w_s": float(selection["models"].get("stribeck", {}).get("w_s", np.nan)),
+           "w_s_profiled": float(selection["models"].get("stribeck", {}).get("w_s", np.nan)),
            "wall_s": time.perf_counter() - t0}
     for name, p in result.parameters.items():
         ci = p.ci95 if p.ci95[0] is not None else (p.value, p.value)
@@ -190,13 +191,15 @@ def tally(rows: list[dict], cases: list[str]) -> bool:
         print(f"\n{case}: {len(sel)} seeds, model adequate in {100 * adequate:.0f} %, friction "
               f"model {chosen}, median wall {np.median([r['wall_s'] for r in sel]):.1f} s")
         if "stribeck" in chosen:
-            w_s = np.array([r["w_s"] for r in sel])
+            w_s = np.array([r["w_s_profiled"] for r in sel])
             print(f"  profiled w_s: median {np.median(w_s):.3f} rad/s, range "
                   f"{w_s.min():.3f}..{w_s.max():.3f}")
         print(f"  {'param':<8} {'ci95 %':>7} {'nominal %':>10} {'ci95 if adequate %':>19} "
               f"{'mean err %':>11} {'sd err %':>9} {'fixed':>6}")
         passed = [r for r in sel if r["adequate"]]
-        for name in PARAM_NAMES:
+        for name in (*PARAM_NAMES, "w_s"):
+            if not all(name in r for r in sel):
+                continue     # w_s: only where every seed's Stribeck fit refined it
             inside = 100 * np.mean([r[name][0] for r in sel])
             nominal = 100 * np.mean([r[name][1] for r in sel])
             # the target for a mismatch: covered, or flagged by the verdict

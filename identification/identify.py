@@ -65,6 +65,7 @@ from identification.derivatives import sg_window, yaw_drift
 from identification.friction_models import select_friction
 from identification.output_error import (
     MAX_SEGMENTS,
+    OE_NAMES,
     SIGMA_FLOOR,
     OEResult,
     fit_output_error,
@@ -101,7 +102,7 @@ class ParameterEstimate:
     Attributes
     ----------
     name : str
-        Parameter name (PARAM_NAMES).
+        Parameter name (PARAM_NAMES, or ``w_s``).
     value : float
         Final value (SI unit, :attr:`unit`).
     ci95 : tuple of (float or None, float or None)
@@ -148,7 +149,8 @@ class IdentResult:
     source : str
         The identification log.
     parameters : dict of str to ParameterEstimate
-        The results, in PARAM_NAMES order.
+        The results, in PARAM_NAMES order, then ``w_s`` when the output-error fit of the
+        Stribeck model refined it (docs/design.md §6.9).
     linear : LinearEstimate
         The linear stage.
     output_error : OEResult or None
@@ -411,14 +413,17 @@ def _stages(data: IdentData, fit: IdentData, val: IdentData | None, note: str,
         start[PARAM_NAMES.index(name)] = defaults[PARAM_NAMES.index(name)]
     fitted = [n for n, e in zip(PARAM_NAMES, lin.estimated, strict=True)
               if e and n not in uncertain]
+    oe_start = dict(zip(PARAM_NAMES, start, strict=True))
+    if model.name == "stribeck" and "fs" in fitted:    # w_s refined too (§6.9)
+        oe_start["w_s"] = geometry.w_s
+        fitted.append("w_s")
     oe: OEResult | None = None
     diagnostics: ResidualAnalysis | None = None
     final_values, final_ci = start.copy(), lin.ci95.copy()
     nominal_ci = final_ci
     if refine and fitted:
         bar.stage(STAGES[1])
-        oe = fit_output_error(fit, geometry, dict(zip(PARAM_NAMES, start, strict=True)),
-                              fitted, fw=fw, hold=hold)
+        oe = fit_output_error(fit, geometry, oe_start, fitted, fw=fw, hold=hold)
         timings["output_error_s"] = oe.wall_s
         bar.stage(STAGES[2])
         t0 = time.perf_counter()
@@ -464,6 +469,17 @@ def _stages(data: IdentData, fit: IdentData, val: IdentData | None, note: str,
                 linear_value=float(lin.values[j]), linear_ci95=lin_ci,
                 ci95_nominal=(max(float(nominal_ci[j, 0]), 0.0), float(nominal_ci[j, 1])))
 
+    j = OE_NAMES.index("w_s")
+    if oe is not None and oe.improved and oe.fitted[j]:
+        value, (lo, hi) = float(oe.values[j]), oe.ci95[j]
+        half = 0.5 * (hi - lo)
+        reason = (f"95 % interval +-{half:.3g} is wider than the value {value:.3g}"
+                  if half > value else None)
+        parameters["w_s"] = ParameterEstimate(
+            "w_s", value, (max(float(lo), 0.0), float(hi)), reason is None, reason,
+            linear_value=geometry.w_s,
+            ci95_nominal=(max(float(oe.ci95_nominal[j, 0]), 0.0),
+                          float(oe.ci95_nominal[j, 1])))
     if oe is not None and oe.noise_estimate is not None:
         pose_ratio = max(oe.sigma[c] / max(oe.noise_estimate[c], SIGMA_FLOOR)
                          for c in ("x", "y", "phi"))
@@ -617,7 +633,7 @@ def parameter_toml(result: IdentResult) -> str:
             lines.append(f"{name} = {float(p.value)!r}  # {p.unit}, {note}")
         else:
             lines.append(f"# {name} omitted: not identifiable: {p.reason}")
-    if result.model_selection.get("chosen") == "stribeck":
+    if result.model_selection.get("chosen") == "stribeck" and "w_s" not in result.parameters:
         lines.append(f"w_s = {result.geometry.w_s!r}  # rad/s, Stribeck speed (profiled)")
     return "\n".join(lines) + "\n"
 

@@ -2,7 +2,8 @@
 
 The plant (docs/design.md §2, the equations of ``plant_fmu/reference.py``) is simulated
 with the logged torques (held on each step, or linear between samples with the ``foh``
-input hold, docs/design.md §6.1) and ``theta = [m, Jz, Jw, D_theta, fc1..fc4]`` is
+input hold, docs/design.md §6.1) and ``theta = [m, Jz, Jw, D_theta, fc1..fc4, fs]`` (and
+the Stribeck speed ``w_s`` with the Stribeck model, :data:`OE_NAMES`) is
 fitted with ``scipy.optimize.least_squares`` (bounds ``theta >= 0``, started from the
 linear estimate) to the measured encoder angles and pose.
 
@@ -30,7 +31,7 @@ the outputs hardly see). Nuisance parameters per segment are eliminated by proje
 only the starting value) by a Gauss-Newton step per evaluation (Kaufman's projected
 Jacobian, see ``_Problem``), the angle and position offsets by subtracting segment means;
 the start heading, which rotates the displacement, is the mean of ``phi_measured - s_phi``.
-``least_squares`` then sees only theta (a rows x 8 Jacobian). All segments and all
+``least_squares`` then sees only theta (a rows x p Jacobian). All segments and all
 finite-difference perturbations are simulated in one batch, which is what makes it fast.
 
 Residuals and weights. The encoder angles (not SG-differentiated speeds) are fitted: they are
@@ -77,7 +78,15 @@ MAX_SEGMENTS = 32
 """Most segments fitted: a longer log is cut into pieces as usual and this many, spread
 evenly over it, are used (``segments`` of ``segments_available`` in the JSON report), so the
 fit's cost and memory do not grow with the log's length (docs/design.md §6.10)."""
-TYPICAL_SCALE = {"m": 1.0, "Jz": 0.1, "Jw": 1e-3, "D_theta": 1e-3}
+OE_NAMES = (*PARAM_NAMES, "w_s")
+"""The parameters of the output-error stage: the identified ones and the Stribeck speed,
+which enters nonlinearly and is fitted (with ``W_S_BOUNDS``) only when the Stribeck model
+is (docs/design.md §6.9); otherwise held at the geometry's value."""
+W_S_BOUNDS = (0.025, 10.0)
+"""Bounds of a fitted Stribeck speed [rad/s]: half the smallest and twice the largest speed
+of the linear stage's profile (identification.friction_models.W_S_GRID); below a few
+``w_eps`` the Stribeck bump would be the smooth sign's own ramp."""
+TYPICAL_SCALE = {"m": 1.0, "Jz": 0.1, "Jw": 1e-3, "D_theta": 1e-3, "w_s": 0.1}
 """Smallest scale of each parameter for steps and finite differences (1e-2 for the others,
 the friction torques [N m])."""
 H_MAX = 5e-4
@@ -182,12 +191,13 @@ class BodySimulator:
         return out
 
     def params(self, values: np.ndarray, segments: int = 1) -> dict:
-        """Flattened batch parameters from ``values`` (B, 8) in PARAM_NAMES order.
+        """Flattened batch parameters from ``values`` (B, 9) or (B, 10) in OE_NAMES order.
 
         Parameters
         ----------
-        values : ndarray, shape (B, 8)
-            Parameter sets in PARAM_NAMES order.
+        values : ndarray, shape (B, 9) or (B, 10)
+            Parameter sets in OE_NAMES order: PARAM_NAMES, then optionally ``w_s`` (else
+            the geometry's).
         segments : int
             Segments S per parameter set: each set is repeated S times.
 
@@ -200,10 +210,12 @@ class BodySimulator:
             ``imt`` = ``1 / (m + k)`` and ``ijt`` = ``1 / (Jz + k a^2)`` (B * S,).
         """
         values = np.asarray(values, dtype=float)
-        by_name = {n: np.repeat(values[:, i], segments) for i, n in enumerate(PARAM_NAMES)}
+        by_name = {n: np.repeat(values[:, i], segments)
+                   for i, n in enumerate(OE_NAMES[: values.shape[1]])}
         m_c, imt, ijt = self.dynamics.inertia(by_name["m"], by_name["Jz"], by_name["Jw"],
                                               self.paper_model)
-        return {"m": m_c, "friction": Friction.from_values(by_name, self.w_eps, self.w_s),
+        w_s = by_name.get("w_s", self.w_s)
+        return {"m": m_c, "friction": Friction.from_values(by_name, self.w_eps, w_s),
                 "imt": imt, "ijt": ijt}
 
     def simulate(self, values: np.ndarray, u0: np.ndarray, tau: np.ndarray, dt: float,
@@ -212,8 +224,8 @@ class BodySimulator:
 
         Parameters
         ----------
-        values : ndarray, shape (B, 8)
-            Parameter sets in PARAM_NAMES order.
+        values : ndarray, shape (B, 9) or (B, 10)
+            Parameter sets in OE_NAMES order (:meth:`params`).
         u0 : ndarray, shape (3, B, S)
             Initial body velocities [m/s, m/s, rad/s].
         tau : ndarray, shape (L-1, 4, S) or (L-1, K, 4, S)
@@ -297,24 +309,24 @@ class BodySimulator:
 
 @dataclass
 class OEResult:
-    """Output-error estimate (arrays in PARAM_NAMES order).
+    """Output-error estimate (arrays in OE_NAMES order: ``w_s`` last, fitted or held).
 
     Attributes
     ----------
-    values : ndarray, shape (8,)
+    values : ndarray, shape (10,)
         Estimates (fixed/held ones at their value).
-    cov : ndarray, shape (8, 8)
+    cov : ndarray, shape (10, 10)
         Nominal covariance (white residuals or simulated quantization, module docstring),
         zero for parameters not fitted.
-    cov_robust : ndarray, shape (8, 8)
+    cov_robust : ndarray, shape (10, 10)
         Cluster-robust (sandwich) covariance over the segments, zero for parameters not
         fitted.
-    ci95 : ndarray, shape (8, 2)
+    ci95 : ndarray, shape (10, 2)
         The reported 95 % intervals: the wider of ``ci95_nominal`` and
         ``values +- t sd_robust`` (module docstring).
-    ci95_nominal : ndarray, shape (8, 2)
+    ci95_nominal : ndarray, shape (10, 2)
         ``values +- 1.96 sd`` from ``cov``.
-    fitted : ndarray of bool, shape (8,)
+    fitted : ndarray of bool, shape (10,)
         Which were fitted.
     sigma : dict of str to float
         Per-channel residual RMS (CHANNELS; rad or m), as used for the channel weights
@@ -503,7 +515,7 @@ class _Problem:
     each segment: the residual minimized over ``u0`` to second order in the ``u0`` step. The
     reference ``u0`` stays fixed during one ``least_squares`` run (so the function is a
     deterministic function of theta) and is moved to the optimum between runs
-    (:meth:`settle`). ``least_squares`` works on a (rows x 8) Jacobian, and ``(J^T J)^-1``
+    (:meth:`settle`). ``least_squares`` works on a (rows x p) Jacobian, and ``(J^T J)^-1``
     of the projected Jacobian is the covariance of theta marginalized over the ``u0``.
     """
 
@@ -537,7 +549,7 @@ class _Problem:
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def values(self, z: np.ndarray) -> np.ndarray:
-        """All 8 parameters for the fitted ones ``z``.
+        """All OE_NAMES parameters for the fitted ones ``z``.
 
         Parameters
         ----------
@@ -546,8 +558,8 @@ class _Problem:
 
         Returns
         -------
-        ndarray, shape (8,)
-            The held values with ``z`` put in, PARAM_NAMES order.
+        ndarray, shape (10,)
+            The held values with ``z`` put in, OE_NAMES order.
         """
         values = self.base.copy()
         values[self.fitted] = z
@@ -588,8 +600,8 @@ class _Problem:
 
         Parameters
         ----------
-        values : ndarray, shape (8,)
-            Parameters in PARAM_NAMES order.
+        values : ndarray, shape (10,)
+            Parameters in OE_NAMES order.
         u0 : ndarray, shape (3, S)
             Initial body velocities of the segments.
 
@@ -778,7 +790,7 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
                      fitted: Sequence[str], *, segment_s: float = SEGMENT_S,
                      max_nfev: int = 30, fw: np.ndarray | None = None,
                      hold: str = "zoh") -> OEResult:
-    """Refine ``start`` (all 8 parameters by name) by output error.
+    """Refine ``start`` (the PARAM_NAMES parameters, and ``w_s``, by name) by output error.
 
     See the module docstring.
 
@@ -789,9 +801,11 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
     geometry : RobotParams
         Supplies ``r``, ``a`` and ``w_eps``.
     start : mapping of str to float
-        All 8 parameters by name: the starting values.
+        The PARAM_NAMES parameters by name, and optionally ``w_s`` (default the geometry's):
+        the starting values.
     fitted : sequence of str
-        The names to fit; the others are held at their ``start`` value.
+        The names to fit (of OE_NAMES; ``w_s`` within W_S_BOUNDS); the others are held at
+        their ``start`` value.
     segment_s : float
         Target segment length [s].
     max_nfev : int
@@ -807,15 +821,18 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
         The estimate, its covariance and the fit's diagnostics.
     """
     t0 = time.perf_counter()
-    values0 = np.array([float(start[n]) for n in PARAM_NAMES])
-    fit_mask = np.array([n in fitted for n in PARAM_NAMES])
-    n_sub = substeps(data.dt, dict(zip(PARAM_NAMES, values0, strict=True)), geometry)
+    start = {"w_s": geometry.w_s, **start}
+    values0 = np.array([float(start[n]) for n in OE_NAMES])
+    fit_mask = np.array([n in fitted for n in OE_NAMES])
+    lower = np.where(np.array(OE_NAMES) == "w_s", W_S_BOUNDS[0], 0.0)[fit_mask]
+    upper = np.where(np.array(OE_NAMES) == "w_s", W_S_BOUNDS[1], np.inf)[fit_mask]
+    n_sub = substeps(data.dt, dict(zip(OE_NAMES, values0, strict=True)), geometry)
     window = sg_window(data.dt)
     w_sg = sg(data.theta, data.dt, window, 1)
     u_sg = w_sg @ body_jacobian(geometry.r, geometry.a).T
     starts, seg_len, pieces = segment_starts(w_sg, data.dt, segment_s)
     n_seg = len(starts)
-    typical = np.array([TYPICAL_SCALE.get(n, 1e-2) for n in PARAM_NAMES])
+    typical = np.array([TYPICAL_SCALE.get(n, 1e-2) for n in OE_NAMES])
     phys_scale = np.maximum(np.abs(values0), typical)[fit_mask]
     noise = np.concatenate([noise_std(data.theta, window), noise_std(data.pose, window)])
     # first fit on the encoders alone: the pose may drift with a disturbance the wheels do
@@ -826,7 +843,7 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
     prob = _Problem(data, geometry, values0, fit_mask, starts, seg_len, n_sub,
                     u0=u_sg[starts], phys_scale=phys_scale, inv_sigma=1.0 / sigma, fw=fw,
                     hold=hold)
-    z = values0[fit_mask]
+    z = np.clip(values0[fit_mask], lower, upper)
     sol = None
     moved = np.inf
     settled = False
@@ -845,7 +862,7 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
             prob.inv_sigma = 1.0 / sigma
             if moved < 1e-5 and reweight < np.log(1.2):
                 break
-        sol = least_squares(prob.fun, z, jac=prob.jac, bounds=(0.0, np.inf),
+        sol = least_squares(prob.fun, z, jac=prob.jac, bounds=(lower, upper),
                             x_scale=phys_scale, method="trf", ftol=1e-10, xtol=1e-9,
                             gtol=1e-10, max_nfev=max_nfev)
         moved = float(np.max(np.abs(sol.x - z) / phys_scale))
@@ -865,7 +882,7 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
         scores = prob.quantization_scores(q, sigma, QUANT_DRAWS, np.random.default_rng(0))
         cov_p = jtj_inv @ (scores.T @ scores / QUANT_DRAWS) @ jtj_inv
     values = prob.values(z)
-    cov, cov_rob = np.zeros((2, len(PARAM_NAMES), len(PARAM_NAMES)))
+    cov, cov_rob = np.zeros((2, len(OE_NAMES), len(OE_NAMES)))
     cov[np.ix_(prob.fitted, prob.fitted)] = cov_p
     cov_rob[np.ix_(prob.fitted, prob.fitted)] = cluster_covariance(r, jac, n_seg, jtj_inv)
     half_nom = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))

@@ -243,15 +243,15 @@ class Friction:
         Stribeck excess torque at rest, each wheel [N m]; shape (N,) for a batch.
     w_eps : float
         Speed scale of the smooth sign [rad/s].
-    w_s : float
-        Stribeck speed [rad/s].
+    w_s : float or ndarray
+        Stribeck speed [rad/s]; shape (N,) for a batch.
     """
 
     D_theta: float | np.ndarray
     fc: np.ndarray
     fs: float | np.ndarray
     w_eps: float
-    w_s: float
+    w_s: float | np.ndarray
 
     #: parameters of :meth:`feedforward`, in the order of :meth:`feedforward_regressors`.
     FEEDFORWARD_PARAMETERS = ("fc1", "fc2", "fc3", "fc4", "fs")
@@ -268,8 +268,8 @@ class Friction:
             an array over a batch, ``fc`` then stacked to (4, N).
         w_eps : float
             Speed scale of the smooth sign [rad/s].
-        w_s : float
-            Stribeck speed [rad/s].
+        w_s : float or ndarray
+            Stribeck speed [rad/s], a number or an array over the batch.
 
         Returns
         -------

@@ -13,6 +13,7 @@ import pytest
 from identification.data import load_log
 from identification.derivatives import sg_window
 from identification.friction_models import FRICTION_MODELS, select_friction
+from identification.identify import identify_data, parameter_toml
 from mwmr.cli import build_parser, main
 from mwmr.master import run_scenario
 from plant_fmu.reference import RobotParams
@@ -56,8 +57,13 @@ def test_ladder_picks_coulomb_without_stribeck_friction(coulomb_log):
     assert sel["models"]["stribeck"]["fs"] < 0.01
 
 
-def test_ladder_picks_stribeck_on_a_stribeck_plant(tmp_path):
-    model = _ladder(_fmu_log(tmp_path, STRIBECK))
+@pytest.fixture(scope="module")
+def stribeck_log(tmp_path_factory) -> Path:
+    return _fmu_log(tmp_path_factory.mktemp("stribeck"), STRIBECK)
+
+
+def test_ladder_picks_stribeck_on_a_stribeck_plant(stribeck_log):
+    model = _ladder(stribeck_log)
     sel = model.selection
     assert model.name == "stribeck" and model.fix == {}
     assert sel["models"]["stribeck"]["bic"] < sel["models"]["coulomb"]["bic"] - 100
@@ -87,3 +93,24 @@ def test_command_line_choices_are_the_ladder():
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     action = next(a for a in sub.choices["identify"]._actions if a.dest == "friction")
     assert tuple(action.choices) == tuple(FRICTION_MODELS)
+
+
+def test_stribeck_speed_is_refined_by_output_error(stribeck_log):
+    """The output-error fit of the Stribeck model refines w_s from its profiled value
+    (0.26 rad/s on these 16 s, against the plant's 0.3): fs and w_s are recovered and their
+    intervals contain the truth; the model is adequate, and w_s goes to the parameter file
+    with its interval (docs/design.md §6.9)."""
+    data = load_log(stribeck_log)
+    result = identify_data(data.slice(0, 1600), holdout=0.0)
+    assert result.model_selection["chosen"] == "stribeck"
+    assert result.diagnostics.adequate, result.diagnostics.findings
+    truth = {**{k: v for k, v in TRUE.values().items() if k in result.parameters}, **STRIBECK}
+    for name, p in result.parameters.items():
+        assert p.ci95[0] <= truth[name] <= p.ci95[1], (name, p)
+    w_s, fs = result.parameters["w_s"], result.parameters["fs"]
+    assert w_s.identifiable and w_s.value == pytest.approx(STRIBECK["w_s"], rel=0.02)
+    assert not w_s.ci95[0] <= w_s.linear_value <= w_s.ci95[1]      # the profile is off
+    assert fs.value == pytest.approx(STRIBECK["fs"], rel=0.01)
+    assert result.params().w_s == w_s.value
+    toml = parameter_toml(result)
+    assert f"w_s = {w_s.value!r}  # rad/s, 95 % [" in toml and toml.count("w_s =") == 1
