@@ -1,11 +1,12 @@
 """Output-error refinement of the linear estimate (docs/design.md §6).
 
 The plant (docs/design.md §2, the equations of ``plant_fmu/reference.py``) is simulated
-with the logged torques (held on each step, or linear between samples with the ``foh``
-input hold, docs/design.md §6.1) and ``theta = [m, Jz, Jw, D_theta, fc1..fc4, fs]`` (and
-the Stribeck speed ``w_s`` with the Stribeck model, :data:`OE_NAMES`) is
-fitted with ``scipy.optimize.least_squares`` (bounds ``theta >= 0``, started from the
-linear estimate) to the measured encoder angles and pose.
+with the logged torques (the input hold's polynomial on each step: held, linear or cubic,
+:mod:`identification.holds`, docs/design.md §6.1) and
+``theta = [m, Jz, Jw, D_theta, fc1..fc4, fs]`` (and the Stribeck speed ``w_s`` with the
+Stribeck model, :data:`OE_NAMES`) is fitted with ``scipy.optimize.least_squares`` (bounds
+``theta >= 0``, ``w_s`` within W_S_BOUNDS, started from the linear estimate) to the
+measured encoder angles and pose.
 
 What is simulated. The dynamics of the wheel-driven velocity do not depend on the heading,
 so they are integrated in the body frame, ``u = R(phi)^T v`` (the same equations as
