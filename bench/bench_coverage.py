@@ -5,20 +5,22 @@ Run by hand: ``python bench/bench_coverage.py [--seeds 40] [--jobs 2] [--cases .
 For each case and seed a 60 s, 100 Hz excitation log (``scenarios/excitation.toml``) with
 1 mm / 0.002 rad pose noise and 4096-count encoders is identified; printed per case and
 parameter: how often ``ci95`` and ``ci95_nominal`` contain the truth, the mean relative
-error, and how often the residual analysis found the model adequate. Targets: ``fmu``
-85-100 % per parameter; the mild mismatches ``continuous-zoh`` and ``jitter`` >= 80 % per
-parameter, or the verdict flags the model inadequate; ``stribeck-coulomb`` likewise.
+error, and how often the residual analysis found the model adequate. Targets: ``fmu`` and
+``continuous-cubic`` 85-100 % per parameter; the mild mismatches ``continuous-zoh`` and
+``jitter`` >= 80 % per parameter, or the verdict flags the model inadequate;
+``stribeck-coulomb`` likewise.
 
 Cases:
 
 * ``fmu``: the real FMU co-simulated by the master (robot TRUE, held torques, fitted with
   ``zoh``); per seed the sensor seed and a small random start velocity (|v| <= 2 cm/s,
   so the encoder quantization falls differently; it is a nuisance the fit eliminates);
-* ``continuous-zoh`` / ``continuous-foh``: an independent simulator,
+* ``continuous-zoh`` / ``continuous-foh`` / ``continuous-cubic``: an independent simulator,
   :func:`plant_fmu.reference.simulate_continuous` (DOP853 on the reference equations),
   of robot OTHER driven by the excitation as a continuous torque (a cubic spline through
-  its 1 ms samples), logged at 100 Hz and fitted with ``zoh`` (a mild mismatch) or
-  ``foh``; per seed the pose noise and a random encoder zero;
+  its 1 ms samples), logged at 100 Hz and fitted with ``zoh`` (a mild mismatch), ``foh``
+  (linear interpolation misses the torque's curvature, docs/design.md §6.1) or ``cubic``
+  (target as ``fmu``); per seed the pose noise and a random encoder zero;
 * ``jitter``: robot OTHER with held torques whose sampling instants jitter: row k is
   measured, and its torque applied, at ``t_k + d_k`` with ``d_k`` uniform in +-2 ms, but
   logged at ``t_k`` (:func:`plant_fmu.reference.simulate` at the true instants); fitted
@@ -26,7 +28,8 @@ Cases:
 * ``stribeck-coulomb`` / ``stribeck-ladder``: the FMU as in ``fmu`` on robot STRIBECK (TRUE
   plus a mild Stribeck term, fs = 0.04 N m, w_s = 0.3 rad/s), fitted with ``zoh`` and the
   friction model forced to ``coulomb`` (the model without Stribeck: a mild mismatch) or
-  chosen by the ladder (which should pick ``stribeck``; its ``fs`` interval is tallied too).
+  chosen by the ladder (which should pick ``stribeck``; its ``fs`` and ``w_s``, refined by
+  output error, are tallied too).
   Mild: fs is a third of the mean Coulomb torque but acts only near rest; along the
   noise-free 60 s run the Stribeck torque has an RMS of 0.008 N m, 2 % of the RMS wheel
   torque (0.43 N m), as the wheels are slower than w_s in 8 % of the samples (printed by
@@ -60,8 +63,8 @@ COUNTS = 4096
 STEP = 0.01
 JITTER = 2e-3
 STRIBECK = TRUE.with_values({"fs": 0.04, "w_s": 0.3})
-CASES = ("fmu", "continuous-zoh", "continuous-foh", "jitter", "stribeck-coulomb",
-         "stribeck-ladder")
+CASES = ("fmu", "continuous-zoh", "continuous-foh", "continuous-cubic", "jitter",
+         "stribeck-coulomb", "stribeck-ladder")
 MISMATCHES = ("continuous-zoh", "jitter", "stribeck-coulomb")
 """The mild mismatches: coverage >= 80 % per parameter, or the verdict flags the model."""
 
@@ -161,11 +164,11 @@ def one(case: str, seed: int, seconds: float) -> dict:
         data = sensed(*continuous_states(seconds), seed, f"{case} seed {seed}")
         robot, hold = OTHER, case.split("-")[1]
     result = identify_data(data, input_hold=hold, friction=friction)
-    truth = dict(zip(PARAM_NAMES, default_values(robot), strict=True))
+    truth = {**dict(zip(PARAM_NAMES, default_values(robot), strict=True)), "w_s": robot.w_s}
     selection = result.model_selection
     row = {"case": case, "seed": seed, "adequate": bool(result.diagnostics.adequate),
            "chosen": selection["chosen"],
-           "w_s": float(selection["models"].get("stribeck", {}).get("w_s", np.nan)),
+           "w_s_profiled": float(selection["models"].get("stribeck", {}).get("w_s", np.nan)),
            "wall_s": time.perf_counter() - t0}
     for name, p in result.parameters.items():
         ci = p.ci95 if p.ci95[0] is not None else (p.value, p.value)
@@ -188,13 +191,15 @@ def tally(rows: list[dict], cases: list[str]) -> bool:
         print(f"\n{case}: {len(sel)} seeds, model adequate in {100 * adequate:.0f} %, friction "
               f"model {chosen}, median wall {np.median([r['wall_s'] for r in sel]):.1f} s")
         if "stribeck" in chosen:
-            w_s = np.array([r["w_s"] for r in sel])
+            w_s = np.array([r["w_s_profiled"] for r in sel])
             print(f"  profiled w_s: median {np.median(w_s):.3f} rad/s, range "
                   f"{w_s.min():.3f}..{w_s.max():.3f}")
         print(f"  {'param':<8} {'ci95 %':>7} {'nominal %':>10} {'ci95 if adequate %':>19} "
               f"{'mean err %':>11} {'sd err %':>9} {'fixed':>6}")
         passed = [r for r in sel if r["adequate"]]
-        for name in PARAM_NAMES:
+        for name in (*PARAM_NAMES, "w_s"):
+            if not all(isinstance(r.get(name), list) for r in sel):
+                continue     # w_s: only where every seed's Stribeck fit refined it
             inside = 100 * np.mean([r[name][0] for r in sel])
             nominal = 100 * np.mean([r[name][1] for r in sel])
             # the target for a mismatch: covered, or flagged by the verdict
@@ -207,7 +212,7 @@ def tally(rows: list[dict], cases: list[str]) -> bool:
                   f"{mean} {sd} {fixed:>6}")
             if fixed == len(sel):
                 continue   # not a parameter of the fitted model (fs without Stribeck)
-            if case == "fmu":
+            if case in ("fmu", "continuous-cubic"):
                 ok &= 85.0 <= inside <= 100.0
             elif case in MISMATCHES:
                 ok &= inside >= 80.0 or not passed or unflagged >= 80.0
@@ -222,8 +227,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--jobs", type=int, default=1, help="processes (default 1)")
     ap.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
-    ap.add_argument("--foh-seeds", type=int, default=10,
-                    help="seeds of continuous-foh (not a coverage target)")
     ap.add_argument("--rows", type=Path,
                     help="append each identification's row to this JSON-lines file")
     ap.add_argument("--tally", type=Path, nargs="+",
@@ -234,8 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{len(rows)} saved identifications")
     else:
         work = [(c, s, args.seconds) for c in args.cases
-                for s in range(args.first_seed, args.first_seed
-                               + (args.foh_seeds if c == "continuous-foh" else args.seeds))]
+                for s in range(args.first_seed, args.first_seed + args.seeds)]
         t0 = time.perf_counter()
         rows = []
         with ProcessPoolExecutor(args.jobs) as pool:
