@@ -21,7 +21,10 @@ the likelihood counts ``n_eff = samples / window`` independent observations:
 ``AIC = (n_eff / samples) (-2 log L) + 2 k``, ``BIC = ... + k log(n_eff)``, ``k`` the number
 of fitted parameters (``w_s`` counted for the Stribeck model). The choice is the model of
 least BIC (AIC, which over-fits at large ``n``, is reported beside it); a Stribeck model
-whose ``fs`` could not be estimated is not a candidate.
+whose ``fs`` could not be estimated is not a candidate. A Stribeck model chosen so carries
+the Coulomb one as its ``fallback``: identification takes it when the output-error fit
+cannot tell ``fs`` from 0 (on a long log, errors in the measured wheel speeds near zero
+can make BIC prefer a Stribeck term that is not there, docs/design.md §6.9).
 """
 
 from __future__ import annotations
@@ -72,6 +75,10 @@ class FrictionModel:
         The ``model_selection`` block of the JSON report.
     regressor : Regressor
         The rows of the chosen model (for its ``geometry``).
+    fallback : FrictionModel or None
+        The Coulomb model, when BIC chose the Stribeck one (not forced): identification
+        goes on with it if the output-error fit cannot tell ``fs`` from 0 (§6.9); its
+        ``selection`` then says so under ``fallback``.
     """
 
     name: str
@@ -79,6 +86,7 @@ class FrictionModel:
     geometry: RobotParams
     selection: dict
     regressor: Regressor
+    fallback: FrictionModel | None = None
 
 
 def _rows(fit: IdentData, geometry: RobotParams, window: int, fw: np.ndarray | None,
@@ -226,5 +234,10 @@ def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, f
                  "effective_samples": n_eff, "models": models}
     if profile_samples is not None:
         selection["profile_samples"] = profile_samples
+    fallback = None
+    if chosen == "stribeck" and forced is None and models["coulomb"]["candidate"]:
+        c_fix, c_geom, c_rows = fits["coulomb"]
+        fallback = FrictionModel("coulomb", {p: v for p, v in c_fix.items() if p not in fixed},
+                                 c_geom, {**selection, "chosen": "coulomb"}, c_rows)
     return FrictionModel(chosen, {p: v for p, v in fix.items() if p not in fixed}, geom,
-                         selection, rows)
+                         selection, rows, fallback)

@@ -62,7 +62,7 @@ from identification.data import (
     load_log,
 )
 from identification.derivatives import sg_window, yaw_drift
-from identification.friction_models import select_friction
+from identification.friction_models import FrictionModel, select_friction
 from identification.output_error import (
     MAX_SEGMENTS,
     OE_NAMES,
@@ -380,6 +380,85 @@ class _Progress:
         self.bar.update(self.bar.total - self.bar.n)
 
 
+@dataclass
+class _ModelFit:
+    """The linear and output-error stages of one friction model (:func:`_fit_model`)."""
+
+    lin: LinearEstimate
+    uncertain: set[str]
+    fitted: list[str]
+    oe: OEResult | None
+    diagnostics: ResidualAnalysis | None
+    final_values: np.ndarray
+    final_ci: np.ndarray
+    nominal_ci: np.ndarray
+
+
+def _fit_model(model: FrictionModel, data: IdentData, fit: IdentData,
+               fixed: dict[str, float], window: int, fw: np.ndarray | None, hold: str,
+               refine: bool, bar: _Progress, timings: dict[str, float], t0: float,
+               warm: dict[str, float] | None = None) -> _ModelFit:
+    """The linear fit of ``model``'s rows, then (``refine``) the output-error fit from it, or
+    from ``warm`` (output-error values of a richer model) where given, and its residual
+    analysis; stage timings go to ``timings`` (the linear stage's from ``t0``)."""
+    fixed, geometry = {**fixed, **model.fix}, model.geometry
+    lin = fit_linear(model.regressor, fixed=fixed, base=geometry, source=data.source,
+                     lag=window)
+    timings["linear_s"] = timings.get("linear_s", 0.0) + time.perf_counter() - t0
+
+    # Parameters the linear stage cannot determine at all (interval wider than the value)
+    # are held at their default for the output-error fit: its simulation would otherwise
+    # run with a meaningless value (e.g. a near-zero inertia makes it stiff).
+    defaults = default_values(geometry)
+    uncertain = set(lin.uncertain())
+    start = lin.values.copy()
+    for name in uncertain:
+        start[PARAM_NAMES.index(name)] = defaults[PARAM_NAMES.index(name)]
+    fitted = [n for n, e in zip(PARAM_NAMES, lin.estimated, strict=True)
+              if e and n not in uncertain]
+    oe_start = dict(zip(PARAM_NAMES, start, strict=True))
+    if warm is not None:
+        oe_start.update({n: warm[n] for n in fitted})
+    if model.name == "stribeck" and "fs" in fitted:    # w_s refined too (§6.9)
+        oe_start["w_s"] = geometry.w_s
+        fitted.append("w_s")
+    result = _ModelFit(lin, uncertain, fitted, None, None, start.copy(), lin.ci95.copy(),
+                       lin.ci95.copy())
+    if refine and fitted:
+        bar.stage(STAGES[1])
+        oe = fit_output_error(fit, geometry, oe_start, fitted, fw=fw, hold=hold)
+        timings["output_error_s"] = timings.get("output_error_s", 0.0) + oe.wall_s
+        bar.stage(STAGES[2])
+        t1 = time.perf_counter()
+        idx = oe.segment_index
+        result.oe = oe
+        result.diagnostics = analyse(
+            oe.residuals, fit.tau[idx], np.concatenate([fit.theta[idx], fit.pose[idx]],
+                                                       axis=-1),
+            encoder_step=oe.encoder_step)
+        timings["residual_analysis_s"] = (timings.get("residual_analysis_s", 0.0)
+                                          + time.perf_counter() - t1)
+        if oe.improved:
+            result.final_values, result.final_ci = oe.values.copy(), oe.ci95.copy()
+            result.nominal_ci = oe.ci95_nominal
+    return result
+
+
+def _stribeck_unearned(model: FrictionModel, stage: _ModelFit) -> str | None:
+    """Why the Stribeck model chosen by BIC is not kept, or None: when the linear stage could
+    not determine ``fs`` (it was held), or the output-error fit cannot tell it from 0."""
+    if model.fallback is None:
+        return None
+    j = PARAM_NAMES.index("fs")
+    if "fs" not in stage.fitted:
+        return (f"the linear stage could not determine fs ({stage.lin.reasons.get('fs')})")
+    if stage.oe is not None and stage.oe.improved and stage.final_ci[j, 0] <= 0.0:
+        lo, hi = stage.final_ci[j]
+        return (f"the output-error fit could not tell fs = {stage.final_values[j]:.3g} N.m "
+                f"from 0 (95 % interval [{max(lo, 0.0):.3g}, {hi:.3g}])")
+    return None
+
+
 def _stages(data: IdentData, fit: IdentData, val: IdentData | None, note: str,
             fixed: dict[str, float], geometry: RobotParams, hold: str, refine: bool,
             friction: str | None, bar: _Progress) -> IdentResult:
@@ -398,47 +477,26 @@ def _stages(data: IdentData, fit: IdentData, val: IdentData | None, note: str,
             "phidot - vphi and included in the model (it turns the body under the "
             "wheel-driven velocity)")
     model = select_friction(fit, geometry, fixed, window, fw, forced=friction, hold=hold)
+    stage = _fit_model(model, data, fit, fixed, window, fw, hold, refine, bar, timings, t0)
+    reason = _stribeck_unearned(model, stage)
+    if reason is not None:
+        # The Stribeck term the linear stage's BIC chose (errors in the wheel speeds near
+        # zero can favour it on a long log, docs/design.md §6.9) does not earn its place:
+        # the Coulomb model is fitted instead, from the values found so far.
+        notes.append(f"friction model: {reason}, so the Coulomb model is used")
+        warm = (dict(zip(OE_NAMES, stage.oe.values, strict=True))
+                if stage.oe is not None and stage.oe.improved else None)
+        model = model.fallback
+        model.selection["fallback"] = reason
+        stage = _fit_model(model, data, fit, fixed, window, fw, hold, refine, bar, timings,
+                           time.perf_counter(), warm)
     fixed, geometry = {**fixed, **model.fix}, model.geometry
-    lin = fit_linear(model.regressor, fixed=fixed, base=geometry, source=data.source,
-                     lag=window)
-    timings["linear_s"] = time.perf_counter() - t0
-
-    # Parameters the linear stage cannot determine at all (interval wider than the value)
-    # are held at their default for the output-error fit: its simulation would otherwise
-    # run with a meaningless value (e.g. a near-zero inertia makes it stiff).
-    defaults = default_values(geometry)
-    uncertain = set(lin.uncertain())
-    start = lin.values.copy()
-    for name in uncertain:
-        start[PARAM_NAMES.index(name)] = defaults[PARAM_NAMES.index(name)]
-    fitted = [n for n, e in zip(PARAM_NAMES, lin.estimated, strict=True)
-              if e and n not in uncertain]
-    oe_start = dict(zip(PARAM_NAMES, start, strict=True))
-    if model.name == "stribeck" and "fs" in fitted:    # w_s refined too (§6.9)
-        oe_start["w_s"] = geometry.w_s
-        fitted.append("w_s")
-    oe: OEResult | None = None
-    diagnostics: ResidualAnalysis | None = None
-    final_values, final_ci = start.copy(), lin.ci95.copy()
-    nominal_ci = final_ci
-    if refine and fitted:
-        bar.stage(STAGES[1])
-        oe = fit_output_error(fit, geometry, oe_start, fitted, fw=fw, hold=hold)
-        timings["output_error_s"] = oe.wall_s
-        bar.stage(STAGES[2])
-        t0 = time.perf_counter()
-        idx = oe.segment_index
-        diagnostics = analyse(oe.residuals, fit.tau[idx],
-                              np.concatenate([fit.theta[idx], fit.pose[idx]], axis=-1),
-                              encoder_step=oe.encoder_step)
-        timings["residual_analysis_s"] = time.perf_counter() - t0
-        if oe.improved:
-            final_values, final_ci = oe.values.copy(), oe.ci95.copy()
-            nominal_ci = oe.ci95_nominal
-        else:
-            notes.append("the output-error fit did not improve on the linear estimate "
-                         f"(encoder residual {oe.theta_rms:.3g} rad vs "
-                         f"{oe.start_theta_rms:.3g} rad): linear values reported")
+    lin, uncertain, oe, diagnostics = stage.lin, stage.uncertain, stage.oe, stage.diagnostics
+    final_values, final_ci, nominal_ci = stage.final_values, stage.final_ci, stage.nominal_ci
+    if oe is not None and not oe.improved:
+        notes.append("the output-error fit did not improve on the linear estimate "
+                     f"(encoder residual {oe.theta_rms:.3g} rad vs "
+                     f"{oe.start_theta_rms:.3g} rad): linear values reported")
 
     parameters: dict[str, ParameterEstimate] = {}
     for j, name in enumerate(PARAM_NAMES):
@@ -664,7 +722,8 @@ def format_table(result: IdentResult) -> str:
     sel = result.model_selection
     if sel:
         bics = ", ".join(f"{n} {m['bic']:.1f}" for n, m in sel["models"].items())
-        how = "forced" if sel["forced"] else "least BIC"
+        how = ("forced" if sel["forced"] else
+               "stribeck had the least BIC, see the note" if "fallback" in sel else "least BIC")
         rows.append(f"friction model: {sel['chosen']} ({how}; BIC {bics})")
     if result.validation is not None:
         fits = ", ".join(f"{k} {v:.1f}" for k, v in result.validation.nrmse.items())

@@ -114,3 +114,36 @@ def test_stribeck_speed_is_refined_by_output_error(stribeck_log):
     assert result.params().w_s == w_s.value
     toml = parameter_toml(result)
     assert f"w_s = {w_s.value!r}  # rad/s, 95 % [" in toml and toml.count("w_s =") == 1
+
+
+def test_a_stribeck_term_that_does_not_earn_its_place_falls_back_to_coulomb(coulomb_log,
+                                                                            monkeypatch):
+    """On a very long log of a plant without Stribeck friction the linear stage's BIC can
+    choose the Stribeck model (errors in the measured wheel speeds near zero favour it: the
+    1e6-row log of bench/bench_identify_scale.py, where the output-error fit then finds
+    fs = 1e-6 +- 3e-6). Identification then goes on with the Coulomb model. BIC's choice is
+    taken here on a 60 s log, where the ladder itself picks Coulomb, by choosing the
+    ladder's own Stribeck fit (fs at its bound 0, which the linear stage cannot determine)."""
+    import dataclasses
+
+    import identification.identify as ident
+
+    real = ident.select_friction
+
+    def bic_chose_stribeck(*args, **kwargs):
+        ladder = real(*args, **kwargs)
+        assert ladder.name == "coulomb"
+        stribeck = real(*args, **{**kwargs, "forced": "stribeck"})
+        return dataclasses.replace(stribeck, fallback=ladder,
+                                   selection={**ladder.selection, "chosen": "stribeck"})
+
+    monkeypatch.setattr(ident, "select_friction", bic_chose_stribeck)
+    result = identify_data(load_log(coulomb_log), refine=False)
+    sel = result.model_selection
+    assert sel["chosen"] == "coulomb" and "could not determine fs" in sel["fallback"]
+    assert result.parameters["fs"].fixed and result.parameters["fs"].value == 0.0
+    assert any("Coulomb model is used" in note for note in result.notes)
+    monkeypatch.undo()
+    direct = identify_data(load_log(coulomb_log), refine=False)
+    for name in ("m", "Jz", "Jw", "D_theta", "fc1"):
+        assert result.parameters[name].value == direct.parameters[name].value, name
