@@ -147,11 +147,14 @@ def test_a_forked_process_does_not_hold_the_run_folders_lock(tmp_path):
     from mwmr.runfolder import FolderBusy, run_folder
 
     read, write = os.pipe()
+    started_r, started_w = os.pipe()
     with run_folder(tmp_path / "R", []):
         pid = os.fork()
-        if pid == 0:  # the child: wait until the parent has released the folder
+        if pid == 0:  # the child: say it runs, wait until the parent released the folder
+            os.write(started_w, b"s")
             os.read(read, 1)
             os._exit(0)
+        os.read(started_r, 1)   # the child's at-fork handlers have run
         with pytest.raises(FolderBusy):   # the parent itself still holds it, as before
             with run_folder(tmp_path / "R", []):
                 pass
