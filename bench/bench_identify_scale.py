@@ -77,8 +77,11 @@ def main(argv: list[str] | None = None) -> int:
         oe = fit.get("output_error", {})
         stages = ", ".join(f"{k.removesuffix('_s')} {v:.1f}" for k, v in
                            fit["timings_s"].items())
+        sel = doc.get("model_selection", {})
         print(f"{name:<6} {n:>8} {wall:>8.1f} {rss:>9.0f}  {stages}; output error on "
-              f"{oe.get('segments')} of {oe.get('segments_available')} segments")
+              f"{oe.get('segments')} of {oe.get('segments_available')} segments; friction "
+              f"model {sel.get('chosen')}"
+              + (f" ({sel['fallback']}: not the BIC's stribeck)" if "fallback" in sel else ""))
     n, wall, rss, _ = rows["long"]
     ok = wall <= TARGET_S and rss <= TARGET_MIB
     print(f"target for 1e6 rows: <= {TARGET_S:g} s and <= {TARGET_MIB:g} MiB: "

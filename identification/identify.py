@@ -397,10 +397,11 @@ class _ModelFit:
 def _fit_model(model: FrictionModel, data: IdentData, fit: IdentData,
                fixed: dict[str, float], window: int, fw: np.ndarray | None, hold: str,
                refine: bool, bar: _Progress, timings: dict[str, float], t0: float,
-               warm: dict[str, float] | None = None) -> _ModelFit:
+               warm: dict[str, float] | None = None, with_w_s: bool = True) -> _ModelFit:
     """The linear fit of ``model``'s rows, then (``refine``) the output-error fit from it, or
-    from ``warm`` (output-error values of a richer model) where given, and its residual
-    analysis; stage timings go to ``timings`` (the linear stage's from ``t0``)."""
+    from ``warm`` (output-error values of an earlier fit) where given, ``w_s`` refined too
+    for a Stribeck model ``with_w_s``, and its residual analysis; stage timings go to
+    ``timings`` (the linear stage's from ``t0``)."""
     fixed, geometry = {**fixed, **model.fix}, model.geometry
     lin = fit_linear(model.regressor, fixed=fixed, base=geometry, source=data.source,
                      lag=window)
@@ -419,8 +420,8 @@ def _fit_model(model: FrictionModel, data: IdentData, fit: IdentData,
     oe_start = dict(zip(PARAM_NAMES, start, strict=True))
     if warm is not None:
         oe_start.update({n: warm[n] for n in fitted})
-    if model.name == "stribeck" and "fs" in fitted:    # w_s refined too (§6.9)
-        oe_start["w_s"] = geometry.w_s
+    if model.name == "stribeck" and "fs" in fitted and with_w_s:   # w_s refined (§6.9)
+        oe_start["w_s"] = warm.get("w_s", geometry.w_s) if warm else geometry.w_s
         fitted.append("w_s")
     result = _ModelFit(lin, uncertain, fitted, None, None, start.copy(), lin.ci95.copy(),
                        lin.ci95.copy())
@@ -477,7 +478,10 @@ def _stages(data: IdentData, fit: IdentData, val: IdentData | None, note: str,
             "phidot - vphi and included in the model (it turns the body under the "
             "wheel-driven velocity)")
     model = select_friction(fit, geometry, fixed, window, fw, forced=friction, hold=hold)
-    stage = _fit_model(model, data, fit, fixed, window, fw, hold, refine, bar, timings, t0)
+    # a Stribeck model that BIC chose is fitted with w_s held first: if fs cannot be told
+    # from 0, w_s means nothing (and its fit wanders)
+    stage = _fit_model(model, data, fit, fixed, window, fw, hold, refine, bar, timings, t0,
+                       with_w_s=model.fallback is None)
     reason = _stribeck_unearned(model, stage)
     if reason is not None:
         # The Stribeck term the linear stage's BIC chose (errors in the wheel speeds near
@@ -488,6 +492,11 @@ def _stages(data: IdentData, fit: IdentData, val: IdentData | None, note: str,
                 if stage.oe is not None and stage.oe.improved else None)
         model = model.fallback
         model.selection["fallback"] = reason
+        stage = _fit_model(model, data, fit, fixed, window, fw, hold, refine, bar, timings,
+                           time.perf_counter(), warm)
+    elif model.fallback is not None and stage.oe is not None and stage.oe.improved:
+        # fs earned its place: now w_s too, from the values found
+        warm = dict(zip(OE_NAMES, stage.oe.values, strict=True))
         stage = _fit_model(model, data, fit, fixed, window, fw, hold, refine, bar, timings,
                            time.perf_counter(), warm)
     fixed, geometry = {**fixed, **model.fix}, model.geometry
