@@ -137,7 +137,9 @@ def _local_cluster(workers: int):
 
     Where the platform forks (Linux), the workers are forked from this process after the
     simulation's modules are imported here, so they start with them: a spawned worker
-    imports the numerical stack first, 2-5 s, as long as a dozen runs of a study.
+    imports the numerical stack first, 2-5 s, as long as a dozen runs of a study. The
+    workers' statistical profiler (a stack sample every 10 ms, for the dashboard, which no
+    one looks at here) is off.
     """
     import dask
     from dask.distributed import LocalCluster
@@ -145,7 +147,8 @@ def _local_cluster(workers: int):
     import mwmr.master  # noqa: F401  (the task's modules, inherited by forked workers)
 
     method = "fork" if sys.platform == "linux" else "spawn"
-    with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+    with dask.config.set({"distributed.worker.multiprocessing-method": method,
+                          "distributed.worker.profile.enabled": False}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             dashboard_address=":0")
 
