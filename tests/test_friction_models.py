@@ -89,10 +89,14 @@ def test_friction_option_forces_a_model(coulomb_log, tmp_path, capsys):
     assert exc.value.code == 2 and "invalid choice: 'dry'" in capsys.readouterr().err
 
 
-def test_command_line_choices_are_the_ladder():
+def test_command_line_choices_are_the_ladder_and_the_holds():
+    """The command line lists its choices itself (``mwmr --help`` imports no numpy)."""
+    from identification.data import INPUT_HOLDS
+
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    action = next(a for a in sub.choices["identify"]._actions if a.dest == "friction")
-    assert tuple(action.choices) == tuple(FRICTION_MODELS)
+    actions = {a.dest: a for a in sub.choices["identify"]._actions}
+    assert tuple(actions["friction"].choices) == tuple(FRICTION_MODELS)
+    assert tuple(actions["input_hold"].choices) == INPUT_HOLDS
 
 
 def test_stribeck_speed_is_refined_by_output_error(stribeck_log):
