@@ -24,7 +24,13 @@ from fmpy.fmi2 import FMU2Slave
 
 from plant_fmu.build import build_fmu
 from plant_fmu.instance import INPUTS
-from plant_fmu.reference import PARAMETER, RobotParams, kinetic_energy, simulate
+from plant_fmu.reference import (
+    PARAMETER,
+    RobotParams,
+    kinetic_energy,
+    simulate,
+    sinusoidal_inputs,
+)
 
 T = 0.1
 STEPS = 200
@@ -37,17 +43,6 @@ SETTINGS = [
     *({"rel_tol": tol} for tol in (1e-9, 1e-10, 1e-11, 1e-12)),
     {"rel_tol": PARAMETER["rel_tol"].default, "h_max": 0.1},
 ]
-
-
-def excitation(seed: int) -> np.ndarray:
-    """(STEPS, 7) inputs: sinusoidal torques within 2 N m and small disturbances."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(STEPS) * T
-    ph = rng.uniform(0, 2 * np.pi, 7)
-    tau = [1.4 * np.sin(0.7 * (i + 1) * t + ph[i]) + 0.5 * np.cos(2.3 * t + i) for i in range(4)]
-    f = [0.05 * np.sin(0.3 * t + ph[4]), 0.04 * np.cos(0.5 * t + ph[5]),
-         0.02 * np.sin(0.9 * t + ph[6])]
-    return np.column_stack(tau + f)
 
 
 def creep() -> np.ndarray:
@@ -99,7 +94,8 @@ def _label(s: dict[str, float]) -> str:
 
 def main() -> None:
     start = dict(zip(("x0", "y0", "phi0", "vx0", "vy0", "vphi0"), STATE0[:6], strict=True))
-    motions = {f"excitation seed {s}": excitation(s) for s in (1, 2, 3, 4)} | {"creep": creep()}
+    motions = {f"excitation seed {s}": sinusoidal_inputs(STEPS, T, s) for s in (1, 2, 3, 4)}
+    motions["creep"] = creep()
     p = RobotParams()
     with tempfile.TemporaryDirectory() as tmp:
         runner = Runner(tmp)

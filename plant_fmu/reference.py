@@ -719,6 +719,36 @@ def simulate(
     return states
 
 
+def sinusoidal_inputs(n: int, step: float, seed: int = 0) -> np.ndarray:
+    """A test excitation of the plant: ``n`` samples of its 7 inputs (INPUTS order).
+
+    Sinusoidal torques within 2 N m that reverse the wheels now and then, and small
+    sinusoidal disturbances, with phases drawn from ``seed`` (the FMU's accuracy tests and
+    benchmark drive it with these).
+
+    Parameters
+    ----------
+    n : int
+        Samples.
+    step : float
+        Time between samples [s].
+    seed : int
+        Seed of the phases.
+
+    Returns
+    -------
+    ndarray, shape (n, 7)
+        ``tau1..tau4`` [N m], ``fx fy`` [m/s], ``fw`` [rad/s].
+    """
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * step
+    ph = rng.uniform(0, 2 * np.pi, 7)
+    tau = [1.4 * np.sin(0.7 * (i + 1) * t + ph[i]) + 0.5 * np.cos(2.3 * t + i) for i in range(4)]
+    f = [0.05 * np.sin(0.3 * t + ph[4]), 0.04 * np.cos(0.5 * t + ph[5]),
+         0.02 * np.sin(0.9 * t + ph[6])]
+    return np.column_stack(tau + f)
+
+
 def simulate_continuous(
     p: RobotParams,
     times: np.ndarray,

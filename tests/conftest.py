@@ -17,6 +17,7 @@ from plant_fmu.build import build_fmu
 from plant_fmu.instance import INPUTS as INPUT_NAMES
 from plant_fmu.instance import OUTPUTS as OUTPUT_NAMES
 from plant_fmu.instance import recording_callbacks
+from plant_fmu.reference import sinusoidal_inputs
 
 STATE_NAMES = ("x", "y", "phi", "vx", "vy", "vphi", "theta1", "theta2", "theta3", "theta4")
 
@@ -119,21 +120,10 @@ def make_plant(fmu_info: FmuInfo) -> Iterator[Callable[..., Plant]]:
         p.free()
 
 
-def _excitation(n: int, h: float, seed: int = 0) -> np.ndarray:
-    """Time-varying inputs (n, 7): sinusoidal torques within 2 N m and small disturbances."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(n) * h
-    ph = rng.uniform(0, 2 * np.pi, 7)
-    tau = [1.4 * np.sin(0.7 * (i + 1) * t + ph[i]) + 0.5 * np.cos(2.3 * t + i) for i in range(4)]
-    f = [0.05 * np.sin(0.3 * t + ph[4]), 0.04 * np.cos(0.5 * t + ph[5]),
-         0.02 * np.sin(0.9 * t + ph[6])]
-    return np.column_stack(tau + f)
-
-
 @pytest.fixture(scope="session")
 def excitation() -> Callable[..., np.ndarray]:
     """``excitation(n, h, seed=0)`` -> (n, 7) inputs: torques within 2 N m, disturbances."""
-    return _excitation
+    return sinusoidal_inputs
 
 
 @pytest.fixture(scope="session")
