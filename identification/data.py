@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from identification.holds import HOLD_TERMS
+
 TORQUE_COLUMNS = ("tau1", "tau2", "tau3", "tau4")
 ANGLE_COLUMNS = ("theta1", "theta2", "theta3", "theta4")
 POSE_COLUMNS = ("x", "y", "phi")
@@ -42,7 +44,7 @@ validation part all need data; 200 rows are 2 s at 100 Hz."""
 TIME_JITTER = 1e-3
 """Largest accepted deviation of a time step from the median step, relative to it."""
 
-INPUT_HOLDS = ("zoh", "foh", "cubic")
+INPUT_HOLDS = tuple(HOLD_TERMS)
 """``--input-hold``: how the logged torques act between samples (docs/design.md §6.1,
 :mod:`identification.holds`). ``zoh``: held on ``[t_k, t_k+1)`` (what the co-simulation
 master and most motor drivers apply); ``foh``: samples of a continuous signal, linear

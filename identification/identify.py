@@ -452,7 +452,8 @@ def _stribeck_unearned(model: FrictionModel, stage: _ModelFit) -> str | None:
         return None
     j = PARAM_NAMES.index("fs")
     if "fs" not in stage.fitted:
-        return (f"the linear stage could not determine fs ({stage.lin.reasons.get('fs')})")
+        why = stage.lin.reasons.get("fs")
+        return "the linear stage could not determine fs" + (f" ({why})" if why else "")
     if stage.oe is not None and stage.oe.improved and stage.final_ci[j, 0] <= 0.0:
         lo, hi = stage.final_ci[j]
         return (f"the output-error fit could not tell fs = {stage.final_values[j]:.3g} N.m "
