@@ -182,6 +182,7 @@ def test_controller_fmu_refuses_a_bad_parameter_naming_it(ctrl_fmu):
 
 
 IMPORT_PROBE = """
+import os
 import sys
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
@@ -199,6 +200,8 @@ except Exception as exc:
     print("REFUSED", type(exc).__name__)
 for status, _category, text in messages:
     print("LOG", status, text.replace("\\n", " "))
+sys.stdout.flush()
+os._exit(0)  # not pythonfmu's teardown, which can abort at exit (docs/design.md §8.1)
 """
 
 
