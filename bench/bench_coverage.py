@@ -198,7 +198,7 @@ def tally(rows: list[dict], cases: list[str]) -> bool:
               f"{'mean err %':>11} {'sd err %':>9} {'fixed':>6}")
         passed = [r for r in sel if r["adequate"]]
         for name in (*PARAM_NAMES, "w_s"):
-            if not all(isinstance(r.get(name), list) for r in sel):
+            if not all(isinstance(r.get(name), (list, tuple)) for r in sel):
                 continue     # w_s: only where every seed's Stribeck fit refined it
             inside = 100 * np.mean([r[name][0] for r in sel])
             nominal = 100 * np.mean([r[name][1] for r in sel])
