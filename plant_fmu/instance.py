@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import atexit
+import os
 import shutil
 from collections.abc import Sequence
 from ctypes import POINTER
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +62,52 @@ class PlantError(RuntimeError):
     """An FMI call returned an error; the message carries what the FMU logged."""
 
 
+@dataclass
+class _Loaded:
+    """One FMU file as this process unpacked it (docs/design.md §3.5): its model description's
+    value references, the folder it is extracted into and the FMPy slaves whose instance was
+    freed, their shared library still loaded, for the next instance to take."""
+
+    guid: str
+    model_identifier: str
+    refs: dict[str, int]
+    unzipdir: str
+    pid: int
+    idle: list[FMU2Slave] = field(default_factory=list)
+
+
+_LOADED: dict[tuple[str, int, int], _Loaded] = {}
+"""By FMU file (path, modification time, size): what :func:`_loaded` unpacked."""
+
+
+def _loaded(fmu: Path) -> _Loaded:
+    """The FMU ``fmu`` unpacked by this process, once: reading the model description,
+    extracting, loading the library and removing the folder again cost some 25 ms, more than
+    the FMU's 1600 steps of a 160 s run. A process forked from one that unpacked it unpacks
+    its own (the parent removes its folder when it exits)."""
+    st = os.stat(fmu)
+    key = (os.path.realpath(fmu), st.st_mtime_ns, st.st_size)
+    entry = _LOADED.get(key)
+    if entry is None or entry.pid != os.getpid():
+        md = read_model_description(str(fmu))
+        entry = _Loaded(md.guid, md.coSimulation.modelIdentifier,
+                        {v.name: v.valueReference for v in md.modelVariables},
+                        extract(str(fmu)), os.getpid())
+        _LOADED[key] = entry
+    return entry
+
+
+@atexit.register
+def _unload() -> None:
+    """Unload the idle slaves' libraries and remove the folders this process extracted."""
+    for entry in _LOADED.values():
+        if entry.pid == os.getpid():
+            for slave in entry.idle:
+                slave.freeLibrary()
+            shutil.rmtree(entry.unzipdir, ignore_errors=True)
+    _LOADED.clear()
+
+
 class PlantInstance:
     """The plant FMU as a Co-Simulation slave: set parameters, step, read outputs.
 
@@ -88,9 +137,8 @@ class PlantInstance:
     """
 
     def __init__(self, fmu: Path, start_values: dict[str, float], name: str = "plant") -> None:
-        md = read_model_description(str(fmu))
-        self._unzipdir = extract(str(fmu))
-        self.refs = {v.name: v.valueReference for v in md.modelVariables}
+        self._fmu = _loaded(Path(fmu))
+        self.refs = self._fmu.refs
         self.messages: list[tuple[int, str, str]] = []
         self._callbacks = recording_callbacks(self.messages)
         # the value references and value buffers of the per-step calls, made once (FMPy's
@@ -101,10 +149,16 @@ class PlantInstance:
         self._out_values = np.zeros(len(OUTPUTS))
         self._in_ptr = self._in_values.ctypes.data_as(POINTER(fmi2Real))
         self._out_ptr = self._out_values.ctypes.data_as(POINTER(fmi2Real))
-        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
-                               modelIdentifier=md.coSimulation.modelIdentifier,
-                               instanceName=name)
-        self.slave.instantiate(callbacks=self._callbacks)
+        # a slave whose instance was freed (its library loaded), else a new one
+        self.slave = (self._fmu.idle.pop() if self._fmu.idle else
+                      FMU2Slave(guid=self._fmu.guid, unzipDirectory=self._fmu.unzipdir,
+                                modelIdentifier=self._fmu.model_identifier))
+        self.slave.instanceName = name
+        try:
+            self.slave.instantiate(callbacks=self._callbacks)
+        except Exception:
+            self._fmu.idle.append(self.slave)
+            raise
         self._instantiated = True
         try:
             self._call(self._initialize, start_values)
@@ -169,12 +223,13 @@ class PlantInstance:
         self._call(self.slave.fmi2DoStep, self.slave.component, t, h, fmi2True)
 
     def close(self) -> None:
-        """Terminate and free the instance and remove its extracted files."""
+        """Terminate and free the instance; its slave, with the library loaded, goes back to
+        the process for the next instance (:func:`_loaded`). A second call does nothing."""
         if self._instantiated:
             try:
                 self.slave.terminate()
             except FMICallException:
                 pass
-            self.slave.freeInstance()
+            self.slave.fmi2FreeInstance(self.slave.component)
             self._instantiated = False
-        shutil.rmtree(self._unzipdir, ignore_errors=True)
+            self._fmu.idle.append(self.slave)
