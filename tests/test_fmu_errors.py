@@ -77,10 +77,13 @@ def test_rel_tol_range_ends_are_accepted(make_plant, rel_tol: float) -> None:
 
 
 def test_adaptive_step_count_is_capped(make_plant) -> None:
-    """A plant too stiff for an explicit integrator (D_theta = 1e9 N m s/rad: |lambda| ~ 6e10
-    1/s) needs ~1e9 steps for 0.1 s; doStep gives up after 1e6 with a message, unchanged."""
+    """A spin of 1e7 rad/s turns the velocity at ~3e6 rad/s (the gyroscopic term): an
+    oscillation that rel_tol = 1e-11 resolves only in millions of steps per 0.1 s, explicit
+    or implicit. doStep gives up after 1e6 with a message, unchanged. (The former case here,
+    D_theta = 1e9 N m s/rad, is stiff but not oscillating: the Rosenbrock method of §3.3
+    steps through it, tests/test_fmu_stiff.py.)"""
     plant = make_plant()
-    plant.initialize({"D_theta": 1e9, "vx0": 0.1})
+    plant.initialize({"vphi0": 1e7, "vx0": 0.1})
     before = plant.get()
     _rejected(plant, plant.fmu.doStep, 0.0, T, match="needs more than 1e+06 sub-steps at "
               "rel_tol = 1e-11")

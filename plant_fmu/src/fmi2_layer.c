@@ -69,6 +69,17 @@ static const struct { const char *name; int bit; } log_categories[] = {
 };
 #define N_LOG_CATEGORIES (sizeof(log_categories) / sizeof(log_categories[0]))
 
+/* The adaptive integrator's state, carried from one doStep to the next (part of the FMU
+   state, §3.5; the switching rules are at integrate_adaptive). */
+#define STIFF_STEPS 15   /* steps found stiff that switch to the Rosenbrock method */
+#define CALM_STEPS 6     /* steps in a row found not stiff that clear the count / switch back */
+typedef struct {
+    int32_t stiff;      /* 0: Dormand-Prince 5(4); 1: the Rosenbrock method */
+    int32_t n_stiff;    /* Dormand-Prince: steps found stiff, 0..STIFF_STEPS - 1 */
+    int32_t n_calm;     /* steps in a row found not stiff, 0..CALM_STEPS */
+    double h;           /* the step to try first (0: none yet) */
+} Stepper;
+
 typedef struct {
     char *name;
     fmi2Type type;
@@ -78,13 +89,13 @@ typedef struct {
     Mode mode;
     double time;
     int dirty;            /* calculated variables are out of date */
-    double h_next;        /* CS: the step the adaptive integrator tries first (0: none yet) */
+    Stepper stepper;      /* CS: the adaptive integrator's state */
     ModelData data;
 } Instance;
 
 /* The FMU state a master may save and restore (fmi2GetFMUstate & co.). */
 #define SNAPSHOT_MAGIC 0x4d574d52u   /* "MWMR" */
-#define SNAPSHOT_VERSION 2u
+#define SNAPSHOT_VERSION 3u
 
 typedef struct {
     uint32_t magic;
@@ -93,7 +104,7 @@ typedef struct {
     int32_t mode;
     double time;
     ModelData data;
-    double h_next;        /* the integrator's step size is part of the state */
+    Stepper stepper;      /* the integrator's state; its step size h is the last 8 bytes */
 } Snapshot;
 
 /* ------------------------------------------------------------------ logging */
@@ -421,7 +432,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
         return fmi2Error;
     }
     model_initial_states(&inst->data);
-    inst->h_next = 0.0;
+    inst->stepper = (Stepper){0};
     inst->mode = inst->type == fmi2CoSimulation ? MODE_STEP_COMPLETE : MODE_EVENT;
     inst->dirty = 1;
     update(inst);
@@ -438,7 +449,7 @@ fmi2Status fmi2Reset(fmi2Component c) {
     CHECK("fmi2Reset", MODE_ANY);
     inst->mode = MODE_INSTANTIATED;
     inst->time = 0.0;
-    inst->h_next = 0.0;
+    inst->stepper = (Stepper){0};
     model_set_start_values(&inst->data);
     inst->dirty = 1;
     return fmi2OK;
@@ -594,7 +605,7 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     s->mode = (int32_t)inst->mode;
     s->time = inst->time;
     memcpy(&s->data, &inst->data, sizeof(ModelData));
-    s->h_next = inst->h_next;
+    s->stepper = inst->stepper;
     *FMUstate = s;
     return fmi2OK;
 }
@@ -630,9 +641,16 @@ static int check_snapshot(const Instance *inst, const Snapshot *s, const char *f
             return 0;
         }
     }
-    if (!(s->h_next >= 0.0 && s->h_next <= MODEL_MAX_STEP(&s->data))) {
+    const Stepper *st = &s->stepper;
+    if (!(st->h >= 0.0 && st->h <= MODEL_MAX_STEP(&s->data))) {
         log_error(inst, "%s: the state's integrator step %g s is not in [0, h_max = %g s]",
-                  fname, s->h_next, MODEL_MAX_STEP(&s->data));
+                  fname, st->h, MODEL_MAX_STEP(&s->data));
+        return 0;
+    }
+    if ((st->stiff != 0 && st->stiff != 1) || st->n_stiff < 0 || st->n_stiff >= STIFF_STEPS ||
+        st->n_calm < 0 || st->n_calm > CALM_STEPS) {
+        log_error(inst, "%s: the state's integrator mode (stiff %d, counts %d, %d) is invalid",
+                  fname, (int)st->stiff, (int)st->n_stiff, (int)st->n_calm);
         return 0;
     }
     return 1;
@@ -645,7 +663,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     inst->mode = (Mode)s->mode;
     inst->time = s->time;
     memcpy(&inst->data, &s->data, sizeof(ModelData));
-    inst->h_next = s->h_next;
+    inst->stepper = s->stepper;
     inst->dirty = 1;
     return fmi2OK;
 }
@@ -799,66 +817,284 @@ static const Tableau DOPRI5 = {
     .order = 4.0,
 };
 
+/* Rosenbrock method (linearly implicit; Hairer & Wanner, Solving ODE II, 2nd ed. 1996,
+   section IV.7, in the form of eq. (7.4') there without the time derivative, the inputs being
+   held):
+       (I / (h gamma) - J) K_i = f(x + sum_j a_ij K_j) + sum_j (c_ij / h) K_j,   j < i,
+       x_new = x + sum_i m_i K_i,   local error estimate sum_i e_i K_i,
+   with J = df/dx at x, exact (model_jacobian): a Rosenbrock method's order needs it.  The
+   coefficients are those of the L-stable method of order 4 with an embedded method of order 3,
+   gamma = 0.57282, given in the same section (the "L-stable" set of the authors' code ROS4).
+   Its fourth stage evaluates f where the third did (a_4j = a_3j), so a step costs one
+   evaluation with the Jacobian, two more evaluations, one LU and four solves. */
+#define ROS_STAGES 4
+typedef struct {
+    double gamma;
+    double a[ROS_STAGES][ROS_STAGES];  /* a[i][j], j < i */
+    double c[ROS_STAGES][ROS_STAGES];  /* c[i][j], j < i */
+    double m[ROS_STAGES];              /* the solution */
+    double e[ROS_STAGES];              /* the local error estimate */
+    int new_f[ROS_STAGES];             /* 0: the stage reuses the previous stage's f */
+    double order;                      /* of the error estimate (the lower order) */
+} RosTableau;
+
+static const RosTableau ROS4 = {
+    .gamma = 0.57282,
+    .a = {{0},
+          {2.0},
+          {1.867943637803922, 0.2344449711399156},
+          {1.867943637803922, 0.2344449711399156, 0.0}},
+    .c = {{0},
+          {-7.137615036412310},
+          {2.580708087951457, 0.6515950076447975},
+          {-2.137148994382534, -0.3214669691237626, -0.6949742501781779}},
+    .m = {2.255570073418735, 0.2870493262186792, 0.4353179431840180, 1.093502252409163},
+    .e = {-0.2815431932141155, -0.07276199124938920, -0.1082196201495311, -1.093502252409163},
+    .new_f = {1, 1, 1, 0},
+    .order = 3.0,
+};
+
 /* Step-size controller (Hairer, Norsett & Wanner, Solving ODE I, II.4): h grows by at most
    FAC_MAX and shrinks by at least FAC_MIN per step, with safety factor SAFETY. */
 #define SAFETY 0.9
 #define FAC_MIN 0.2
 #define FAC_MAX 5.0
 
+/* Switching between the two (docs/design.md §3.3).  Dormand-Prince's stability region reaches
+   about -3.3 on the negative real axis.  Hairer's stiffness test of dopri5 (Solving ODE II,
+   IV.2): after each accepted step h lambda ~ h |k7 - k6| / |x7 - x6| (both stages at the step's
+   end); STIFF_STEPS steps above STIFF_LIMIT switch to the Rosenbrock method, CALM_STEPS
+   non-stiff ones in a row clear the count.  Back: CALM_STEPS Rosenbrock steps in a row whose next
+   step h satisfies h |J| <= STIFF_LIMIT (|J| the infinity norm of the dense block, at least the
+   spectral radius of df/dx), i.e. that Dormand-Prince could take stably. */
+#define STIFF_LIMIT 3.25
+
+/* What one doStep did (logged under logEvents). */
+typedef struct {
+    long accepted, rejected, rosenbrock, evaluations, jacobians, switches;
+} StepStats;
+
 typedef enum { INTEGRATE_OK, INTEGRATE_TOO_MANY_STEPS, INTEGRATE_STEP_UNDERFLOW } IntegrateStatus;
 
-/* Integrate x over H with error control: each accepted step has
-   sqrt(mean_i (err_i / (rel_tol (1 + max(|x_i|, |x_i_new|))))^2) <= 1, the absolute
-   tolerance being rel_tol times the states' nominal value 1.  *h is the step to try first
-   and, on return, the one to try next (the controller's state, carried between doSteps). */
-static IntegrateStatus integrate_adaptive(const ModelData *d, double *x, double H,
-                                          double h_max, double rel_tol, double *h) {
+/* sqrt(mean_i (e_i / (rel_tol (1 + max(|x_i|, |xn_i|))))^2): the absolute tolerance is
+   rel_tol times the states' nominal value 1. */
+static double error_norm(const double *x, const double *xn, const double *e, double rel_tol) {
+    double sum = 0.0;
+    for (int i = 0; i < N_STATES; i++) {
+        const double q = e[i] / (rel_tol * (1.0 + fmax(fabs(x[i]), fabs(xn[i]))));
+        sum += q * q;
+    }
+    return sqrt(sum / N_STATES);
+}
+
+/* One Dormand-Prince step of h from x, k[0] = f(x): xn, the error estimate e, k[6] = f(xn),
+   and Hairer's estimate of h lambda (0 if the last two stage points coincide). */
+static void dopri5_step(const ModelData *d, const double *x, double h,
+                        double k[ERK_STAGES][N_STATES], double *xn, double *e, double *hlamb) {
     const Tableau *tb = &DOPRI5;
-    double k[ERK_STAGES][N_STATES], xt[N_STATES], xn[N_STATES];
-    const double expo = -1.0 / (tb->order + 1.0);
+    double x6[N_STATES];
+    for (int s = 1; s < ERK_STAGES; s++) {
+        if (s == ERK_STAGES - 1) memcpy(x6, xn, sizeof(x6));
+        for (int i = 0; i < N_STATES; i++) {
+            double acc = 0.0;
+            for (int j = 0; j < s; j++) acc += tb->a[s][j] * k[j][i];
+            xn[i] = x[i] + h * acc;
+        }
+        model_derivatives(d, xn, k[s]);
+    }
+    /* FSAL: the last stage point is the new state */
+    double num = 0.0, den = 0.0;
+    for (int i = 0; i < N_STATES; i++) {
+        double acc = 0.0;
+        for (int s = 0; s < ERK_STAGES; s++) acc += tb->e[s] * k[s][i];
+        e[i] = h * acc;
+        const double dk = k[ERK_STAGES - 1][i] - k[ERK_STAGES - 2][i], dx = xn[i] - x6[i];
+        num += dk * dk;
+        den += dx * dx;
+    }
+    *hlamb = den > 0.0 ? h * sqrt(num / den) : 0.0;
+}
+
+/* LU factorization with partial pivoting, P a = L U, of the N_DENSE x N_DENSE matrix a, in
+   place (L below the diagonal, U above it, the diagonal holding 1 / U_kk); perm[i] is the row
+   of a that became row i.  0 if a is singular. */
+static int lu_factor(double a[N_DENSE][N_DENSE], int perm[N_DENSE]) {
+    for (int i = 0; i < N_DENSE; i++) perm[i] = i;
+    for (int k = 0; k < N_DENSE; k++) {
+        int p = k;
+        for (int i = k + 1; i < N_DENSE; i++) {
+            if (fabs(a[i][k]) > fabs(a[p][k])) p = i;
+        }
+        if (!(a[p][k] != 0.0) || !isfinite(a[p][k])) return 0;
+        if (p != k) {
+            for (int j = 0; j < N_DENSE; j++) {
+                const double tmp = a[k][j];
+                a[k][j] = a[p][j];
+                a[p][j] = tmp;
+            }
+            const int tmp = perm[k];
+            perm[k] = perm[p];
+            perm[p] = tmp;
+        }
+        const double inv = 1.0 / a[k][k];
+        a[k][k] = inv;
+        for (int i = k + 1; i < N_DENSE; i++) {
+            const double l = a[i][k] * inv;
+            a[i][k] = l;
+            for (int j = k + 1; j < N_DENSE; j++) a[i][j] -= l * a[k][j];
+        }
+    }
+    return 1;
+}
+
+/* Solve (I / hg - J) k = b in place (b in, k out).  The dense states by the LU of the dense
+   block; the others, on which nothing depends (model.h), then follow row by row:
+   k_i = hg (b_i + sum_j J_ij k_j). */
+static void ros_solve(const double lu[N_DENSE][N_DENSE], const int perm[N_DENSE],
+                      const double *jac, double hg, double *b) {
+    double z[N_DENSE];
+    for (int i = 0; i < N_DENSE; i++) {
+        double acc = b[DENSE0 + perm[i]];
+        for (int j = 0; j < i; j++) acc -= lu[i][j] * z[j];
+        z[i] = acc;
+    }
+    for (int i = N_DENSE - 1; i >= 0; i--) {
+        double acc = z[i];
+        for (int j = i + 1; j < N_DENSE; j++) acc -= lu[i][j] * z[j];
+        z[i] = acc * lu[i][i];
+    }
+    for (int i = 0; i < N_STATES; i++) {
+        double acc = b[i];
+        for (int j = 0; j < N_DENSE; j++) acc += jac[i * N_DENSE + j] * z[j];
+        b[i] = hg * acc;
+    }
+    memcpy(&b[DENSE0], z, sizeof(z));
+}
+
+/* One Rosenbrock step of h from x: xn, the error estimate e and *norm_j, the infinity norm of
+   the dense block of J.  Returns 0 (nothing computed but *norm_j) if I / (h gamma) - J is
+   singular. */
+static int ros_step(const ModelData *d, const double *x, double h, double *xn, double *e,
+                    double *norm_j, StepStats *n) {
+    const RosTableau *tb = &ROS4;
+    double jac[N_STATES * N_DENSE], f[N_STATES], k[ROS_STAGES][N_STATES];
+    double lu[N_DENSE][N_DENSE];
+    int perm[N_DENSE];
+    const double hg = h * tb->gamma;
+    model_jacobian(d, x, f, jac);
+    n->evaluations++;
+    n->jacobians++;
+    *norm_j = 0.0;
+    for (int i = 0; i < N_DENSE; i++) {
+        double row = 0.0;
+        for (int j = 0; j < N_DENSE; j++) {
+            const double jij = jac[(DENSE0 + i) * N_DENSE + j];
+            lu[i][j] = (i == j ? 1.0 / hg : 0.0) - jij;
+            row += fabs(jij);
+        }
+        *norm_j = fmax(*norm_j, row);
+    }
+    if (!lu_factor(lu, perm)) return 0;
+    for (int s = 0; s < ROS_STAGES; s++) {
+        if (s > 0 && tb->new_f[s]) {
+            for (int i = 0; i < N_STATES; i++) {
+                double acc = x[i];
+                for (int j = 0; j < s; j++) acc += tb->a[s][j] * k[j][i];
+                xn[i] = acc;
+            }
+            model_derivatives(d, xn, f);
+            n->evaluations++;
+        }
+        for (int i = 0; i < N_STATES; i++) {
+            double acc = f[i];
+            for (int j = 0; j < s; j++) acc += (tb->c[s][j] / h) * k[j][i];
+            k[s][i] = acc;
+        }
+        ros_solve((const double (*)[N_DENSE])lu, perm, jac, hg, k[s]);
+    }
+    for (int i = 0; i < N_STATES; i++) {
+        double acc = x[i], err = 0.0;
+        for (int s = 0; s < ROS_STAGES; s++) {
+            acc += tb->m[s] * k[s][i];
+            err += tb->e[s] * k[s][i];
+        }
+        xn[i] = acc;
+        e[i] = err;
+    }
+    return 1;
+}
+
+/* Integrate x over H with error control, Dormand-Prince 5(4) or, while the friction makes the
+   problem stiff, the Rosenbrock method: each accepted step has error_norm <= 1.  *st is the
+   integrator's state (method, stiffness counts, the step to try first), updated for the next
+   doStep; *n counts what was done. */
+static IntegrateStatus integrate_adaptive(const ModelData *d, double *x, double H,
+                                          double h_max, double rel_tol, Stepper *st,
+                                          StepStats *n) {
+    double k[ERK_STAGES][N_STATES], xn[N_STATES], e[N_STATES];
     double t = 0.0;
     long steps = 0;   /* accepted and rejected */
-    double hh = *h > 0.0 ? fmin(*h, h_max) : fmin(h_max, 0.01 * H);
-    model_derivatives(d, x, k[0]);
+    int have_f = 0;   /* k[0] = f(x), Dormand-Prince's first stage */
+    double hh = st->h > 0.0 ? fmin(st->h, h_max) : fmin(h_max, 0.01 * H);
     for (;;) {
         const double rest = H - t;
         const int last = hh >= rest * (1.0 - 1e-12);
         const double hs = last ? rest : hh;
+        const int stiff = st->stiff;
+        double err, stiffness;   /* h lambda (Dormand-Prince) or |J| (Rosenbrock) */
         if (++steps > (long)MAX_SUBSTEPS) return INTEGRATE_TOO_MANY_STEPS;
-        for (int s = 1; s < ERK_STAGES; s++) {
-            for (int i = 0; i < N_STATES; i++) {
-                double acc = 0.0;
-                for (int j = 0; j < s; j++) acc += tb->a[s][j] * k[j][i];
-                xt[i] = x[i] + hs * acc;
-            }
-            model_derivatives(d, xt, k[s]);
-        }
-        memcpy(xn, xt, sizeof(xn));    /* FSAL: the last stage point is the new state */
-        double sum = 0.0;
-        for (int i = 0; i < N_STATES; i++) {
-            double e = 0.0;
-            for (int s = 0; s < ERK_STAGES; s++) e += tb->e[s] * k[s][i];
-            const double sc = rel_tol * (1.0 + fmax(fabs(x[i]), fabs(xn[i])));
-            const double q = hs * e / sc;
-            sum += q * q;
-        }
-        const double err = sqrt(sum / N_STATES);
-        double fac = err > 0.0 ? SAFETY * pow(err, expo) : FAC_MAX;
-        if (!(fac >= FAC_MIN)) fac = FAC_MIN;   /* also catches a NaN error */
-        if (err <= 1.0) {
-            memcpy(x, xn, sizeof(xn));
-            memcpy(k[0], k[ERK_STAGES - 1], sizeof(k[0]));
-            t = last ? H : t + hs;
-            /* a truncated last step says little about the step to come */
-            const double proposed = fmin(fac, FAC_MAX) * hs;
-            hh = fmin(h_max, last ? fmax(proposed, hh) : proposed);
-            if (last) break;
+        if (stiff) {
+            err = ros_step(d, x, hs, xn, e, &stiffness, n) ? error_norm(x, xn, e, rel_tol)
+                                                              : INFINITY;
         } else {
+            if (!have_f) {
+                model_derivatives(d, x, k[0]);
+                n->evaluations++;
+                have_f = 1;
+            }
+            dopri5_step(d, x, hs, k, xn, e, &stiffness);
+            n->evaluations += ERK_STAGES - 1;
+            err = error_norm(x, xn, e, rel_tol);
+        }
+        const double expo = -1.0 / ((stiff ? ROS4.order : DOPRI5.order) + 1.0);
+        double fac = err > 0.0 ? SAFETY * pow(err, expo) : FAC_MAX;
+        if (!(fac >= FAC_MIN)) fac = FAC_MIN;   /* also catches a NaN or infinite error */
+        if (!(err <= 1.0)) {
+            n->rejected++;
             hh = fac * hs;
             if (hh <= 1e-14 * H) return INTEGRATE_STEP_UNDERFLOW;
+            continue;
         }
+        memcpy(x, xn, sizeof(xn));
+        n->accepted++;
+        t = last ? H : t + hs;
+        /* a truncated last step says little about the step to come */
+        const double proposed = fmin(fac, FAC_MAX) * hs;
+        hh = fmin(h_max, last ? fmax(proposed, hh) : proposed);
+        if (stiff) {
+            n->rosenbrock++;
+            st->n_calm = hh * stiffness <= STIFF_LIMIT ? st->n_calm + 1 : 0;
+            if (st->n_calm >= CALM_STEPS) {
+                *st = (Stepper){.stiff = 0, .h = st->h};
+                n->switches++;
+            }
+        } else {
+            memcpy(k[0], k[ERK_STAGES - 1], sizeof(k[0]));
+            if (stiffness > STIFF_LIMIT) {
+                st->n_calm = 0;
+                if (++st->n_stiff >= STIFF_STEPS) {
+                    *st = (Stepper){.stiff = 1, .h = st->h};
+                    n->switches++;
+                }
+            } else {
+                if (st->n_calm < CALM_STEPS) st->n_calm++;
+                if (st->n_calm == CALM_STEPS) st->n_stiff = 0;
+            }
+        }
+        have_f = have_f && !st->stiff;
+        if (last) break;
     }
-    *h = hh;
+    st->h = hh;
     return INTEGRATE_OK;
 }
 
@@ -889,13 +1125,15 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                   MAX_SUBSTEPS, h_max);
         return fmi2Error;
     }
-    double x[N_STATES], h = inst->h_next;
+    double x[N_STATES];
+    Stepper stepper = inst->stepper;   /* committed with the new state only */
+    StepStats stats = {0};
     IntegrateStatus status = INTEGRATE_OK;
     memcpy(x, &inst->data.real[VR_STATE0], sizeof(x));
     {
         FLUSH_DENORMALS_BEGIN;
         if (rel_tol > 0.0) {
-            status = integrate_adaptive(&inst->data, x, H, h_max, rel_tol, &h);
+            status = integrate_adaptive(&inst->data, x, H, h_max, rel_tol, &stepper, &stats);
         } else {
             integrate_fixed(&inst->data, x, H, h_max);
         }
@@ -919,8 +1157,15 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
         }
     }
     memcpy(&inst->data.real[VR_STATE0], x, sizeof(x));
-    inst->h_next = h;
+    inst->stepper = stepper;
     inst->time = tc + H;
+    if (rel_tol > 0.0) {
+        log_msg(inst, fmi2OK, CAT_EVENTS, "fmi2DoStep: [%g, %g] s: %ld steps accepted (%ld "
+                "Rosenbrock), %ld rejected, %ld evaluations, %ld Jacobians, %ld switches; "
+                "next %s, h = %g s", tc, tc + H, stats.accepted, stats.rosenbrock,
+                stats.rejected, stats.evaluations, stats.jacobians, stats.switches,
+                stepper.stiff ? "Rosenbrock" : "Dormand-Prince", stepper.h);
+    }
     inst->dirty = 1;
     update(inst);
     return fmi2OK;

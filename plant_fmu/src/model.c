@@ -160,24 +160,31 @@ static void wheel_speeds(const double *p, double c, double s, const double *x, d
     w[3] = (ub - vb + aw) * ir;
 }
 
-void model_derivatives(const ModelData *d, const double *x, double *dx) {
+/* dx = f(x); with jac != NULL also df/dx over the dense states phi, vx, vy, vphi (model.h).
+   One body for both, so the Jacobian is that of these very expressions. */
+static inline void evaluate(const ModelData *d, const double *x, double *dx, double *jac) {
     const double *p = d->real;
     const double c = cos(x[2]), s = sin(x[2]);
     const double r = p[VR_r], a = p[VR_L] + p[VR_l];
     const double ir_eps = 1.0 / p[VR_w_eps];
-    double w[4], g[4];
+    double w[4], g[4], gw[4];
 
     wheel_speeds(p, c, s, x, w);
     const double fs = p[VR_fs], ir_s = 1.0 / p[VR_w_s];
     for (int i = 0; i < 4; i++) {
         /* wheel torque left after viscous, smooth Coulomb and Stribeck friction (the
            exponential only when the Stribeck term is on: the default costs nothing) */
-        double fc = p[VR_fc1 + i];
+        double fc = p[VR_fc1 + i], dfc = 0.0;
         if (fs != 0.0) {
             const double q = w[i] * ir_s;
-            fc += fs * exp(-q * q);
+            const double st = fs * exp(-q * q);
+            fc += st;
+            dfc = -2.0 * q * ir_s * st;
         }
-        g[i] = p[VR_tau1 + i] - p[VR_D_theta] * w[i] - fc * tanh(w[i] * ir_eps);
+        const double th = tanh(w[i] * ir_eps);
+        g[i] = p[VR_tau1 + i] - p[VR_D_theta] * w[i] - fc * th;
+        /* dg_i / dw_i: the slope fc / w_eps at w = 0 is the stiffness of §3.3 */
+        if (jac) gw[i] = -p[VR_D_theta] - fc * (1.0 - th * th) * ir_eps - dfc * th;
     }
     /* (1/r) F0^T g: generalized force in the body frame, then rotated to the world frame */
     const double fxb = (g[0] + g[1] + g[2] + g[3]) / r;
@@ -201,6 +208,55 @@ void model_derivatives(const ModelData *d, const double *x, double *dx) {
     dx[7] = w[1];
     dx[8] = w[2];
     dx[9] = w[3];
+    if (!jac) return;
+
+    /* dw_i / d(phi, vx, vy, vphi) from eq. (11): w_i = (ub + sg_i vb + rh_i a vphi) / r with
+       the body velocity ub = c vx + s vy, vb = -s vx + c vy (dub/dphi = vb, dvb/dphi = -ub) */
+    static const double sg[4] = {-1.0, 1.0, 1.0, -1.0}, rh[4] = {-1.0, 1.0, -1.0, 1.0};
+    const double ub = c * x[3] + s * x[4], vb = -s * x[3] + c * x[4];
+    double dw[4][N_DENSE], dfx[N_DENSE] = {0}, dfy[N_DENSE] = {0}, dmz[N_DENSE] = {0};
+    for (int i = 0; i < 4; i++) {
+        dw[i][0] = (vb - sg[i] * ub) / r;
+        dw[i][1] = (c - sg[i] * s) / r;
+        dw[i][2] = (s + sg[i] * c) / r;
+        dw[i][3] = rh[i] * a / r;
+        for (int j = 0; j < N_DENSE; j++) {
+            const double dg = gw[i] * dw[i][j] / r;   /* d g_i / dz_j, divided by r */
+            dfx[j] += dg;
+            dfy[j] += sg[i] * dg;
+            dmz[j] += rh[i] * a * dg;
+        }
+    }
+    double *J = jac;
+    memset(J, 0, N_STATES * N_DENSE * sizeof(double));
+    /* rows x, y, phi */
+    J[0 * N_DENSE + 0] = -s * p[VR_fx] - c * p[VR_fy];
+    J[0 * N_DENSE + 1] = 1.0;
+    J[1 * N_DENSE + 0] = c * p[VR_fx] - s * p[VR_fy];
+    J[1 * N_DENSE + 2] = 1.0;
+    J[2 * N_DENSE + 3] = 1.0;
+    /* rows vx, vy, vphi: the rotation's own phi term, then the forces' */
+    J[3 * N_DENSE + 0] = -(s * fxb + c * fyb) / mt;
+    J[4 * N_DENSE + 0] = (c * fxb - s * fyb) / mt;
+    for (int j = 0; j < N_DENSE; j++) {
+        J[3 * N_DENSE + j] += (c * dfx[j] - s * dfy[j]) / mt;
+        J[4 * N_DENSE + j] += (s * dfx[j] + c * dfy[j]) / mt;
+        J[5 * N_DENSE + j] = dmz[j] / jt;
+        for (int i = 0; i < 4; i++) J[(6 + i) * N_DENSE + j] = dw[i][j];
+    }
+    /* the gyroscopic terms -cg vphi vy and +cg vphi vx */
+    J[3 * N_DENSE + 2] -= cg * x[5];
+    J[3 * N_DENSE + 3] -= cg * x[4];
+    J[4 * N_DENSE + 1] += cg * x[5];
+    J[4 * N_DENSE + 3] += cg * x[3];
+}
+
+void model_derivatives(const ModelData *d, const double *x, double *dx) {
+    evaluate(d, x, dx, NULL);
+}
+
+void model_jacobian(const ModelData *d, const double *x, double *dx, double *jac) {
+    evaluate(d, x, dx, jac);
 }
 
 void model_calculate_values(ModelData *d) {

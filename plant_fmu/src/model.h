@@ -44,6 +44,10 @@ enum { VR_model_variant, N_INTEGER };
 #define VR_STATE0 VR_x
 #define VR_DER0 VR_der_x
 #define N_STATES 10
+/* The states the derivatives depend on: phi, vx, vy, vphi (x, y and the wheel angles are
+   integrals of them and feed nothing back).  The Jacobian has these N_DENSE columns only. */
+#define DENSE0 2
+#define N_DENSE 4
 
 /* Longest integration sub-step the Co-Simulation doStep may take (parameter h_max). */
 #define MODEL_MAX_STEP(d) ((d)->real[VR_h_max])
@@ -84,6 +88,11 @@ int model_check_parameters(const ModelData *d, char *msg, size_t len);
 
 /* dx = f(x, inputs, parameters) for the 10 states (docs/design.md §2). */
 void model_derivatives(const ModelData *d, const double *x, double *dx);
+
+/* dx = f(x) as model_derivatives, and jac = df/dx restricted to the N_DENSE columns of the
+   states DENSE0..DENSE0 + N_DENSE - 1, row-major: jac[i * N_DENSE + j] = d dx[i] / d x[DENSE0 + j]
+   (every other column of df/dx is zero).  For the linearly implicit step of doStep (§3.3). */
+void model_jacobian(const ModelData *d, const double *x, double *dx, double *jac);
 
 /* Update the calculated variables (wheel speeds, derivatives) from the current states. */
 void model_calculate_values(ModelData *d);
