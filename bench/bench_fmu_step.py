@@ -9,11 +9,14 @@ timed with perf_counter_ns. Three ways of calling are measured:
 * ``doStep``: the doStep call alone (the C integration plus one ctypes call).
 
 Each is measured for the FMU's default integrator (Dormand-Prince 5(4) with step-size
-control, docs/design.md §3.3) and, in the same run, for the anchor: the former fixed-step
-RK4 with h_max = 1 ms (``rel_tol = 0``). Two motions: ``moving`` (torques within 2 N m that
-keep the robot moving, wheels reversing now and then) and ``creeping`` (0.05 N m on every
-wheel, below Coulomb friction: the wheels sit in the stiff zone of tanh(w / w_eps), where an
-explicit integrator is held to its stability limit).
+control, switching to a Rosenbrock method while the friction is stiff, docs/design.md §3.3)
+and, in the same run, for the anchor: the former fixed-step RK4 with h_max = 1 ms
+(``rel_tol = 0``). Two motions: ``moving`` (torques within 2 N m that keep the robot moving,
+wheels reversing now and then) and ``creeping`` (0.05 N m on every wheel, below Coulomb
+friction: the wheels sit in the stiff zone of tanh(w / w_eps), where an explicit integrator is
+held to its stability limit). A further run of each with logging on reads what doStep reports
+under logEvents: steps (Rosenbrock ones among them), rejected steps, right-hand-side
+evaluations and Jacobians per doStep.
 
 Usage: python bench/bench_fmu_step.py [--steps 2000] [--warmup 200]
 """
@@ -23,6 +26,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import math
+import re
 import tempfile
 import time
 from collections.abc import Callable
@@ -32,7 +36,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from plant_fmu.build import build_fmu
-from plant_fmu.instance import INPUTS, OUTPUTS
+from plant_fmu.instance import INPUTS, OUTPUTS, recording_callbacks
 from plant_fmu.reference import PARAMETER
 
 T = 0.1
@@ -42,6 +46,9 @@ SETTINGS = {
     "default": {},
     "RK4 1 ms": {"rel_tol": 0.0, "h_max": 1e-3},
 }
+#: what doStep logs under logEvents (plant_fmu/src/fmi2_layer.c, fmi2DoStep)
+STATS = re.compile(r"(\d+) steps accepted \((\d+) Rosenbrock\), (\d+) rejected, "
+                   r"(\d+) evaluations, (\d+) Jacobians")
 
 
 def moving(k: int) -> list[float]:
@@ -101,30 +108,67 @@ def _time(fmu: FMU2Slave, vr: dict[str, int], variant: str, inputs: Callable[[in
     return samples
 
 
-def run(steps: int, warmup: int) -> dict[tuple[str, str, str], tuple[float, float]]:
-    """Time every (motion, setting, variant); returns {key: (median_us, p95_us)}."""
+def _instance(md, unzip: str, motion: str, params: dict[str, float], vr: dict[str, int],
+              messages: list | None = None) -> FMU2Slave:
+    """An initialized instance; with ``messages``, logging doStep's counts into it."""
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="MWMR",
+                    instanceName="bench")
+    if messages is None:
+        fmu.instantiate()
+    else:
+        fmu.callbacks = recording_callbacks(messages)   # kept alive with the instance
+        fmu.instantiate(callbacks=fmu.callbacks, loggingOn=True)
+        fmu.setDebugLogging(True, ["logEvents"])
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    start = {"vx0": 0.2 if motion == "moving" else 0.0, **params}
+    fmu.setReal([vr[n] for n in start], list(start.values()))
+    fmu.exitInitializationMode()
+    return fmu
+
+
+def _counts(messages: list[tuple[int, str, str]]) -> np.ndarray:
+    """(n_doSteps, 5): accepted, Rosenbrock, rejected, evaluations, Jacobians per doStep."""
+    rows = [m.groups() for _s, _c, text in messages if (m := STATS.search(text))]
+    return np.array(rows, dtype=float)
+
+
+def run(steps: int, warmup: int) -> tuple[dict, dict]:
+    """Time every (motion, setting, variant) and count the work per doStep.
+
+    Returns
+    -------
+    times : dict
+        ``{(motion, setting, variant): (median_us, p95_us)}``.
+    counts : dict
+        ``{(motion, setting): (mean, median)}``, each an array of (steps, Rosenbrock steps,
+        rejected, evaluations, Jacobians) per doStep after the warm-up.
+    """
     path = build_fmu()
     md = read_model_description(str(path))
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    results: dict[tuple[str, str, str], tuple[float, float]] = {}
+    times: dict[tuple[str, str, str], tuple[float, float]] = {}
+    counts: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         unzip = extract(str(path), tmp)
         for motion, inputs in MOTIONS.items():
             for variant in ("api", "raw", "doStep"):
                 for setting, params in SETTINGS.items():
-                    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="MWMR",
-                                    instanceName=f"bench-{variant}")
-                    fmu.instantiate()
-                    fmu.setupExperiment(startTime=0.0)
-                    fmu.enterInitializationMode()
-                    start = {"vx0": 0.2 if motion == "moving" else 0.0, **params}
-                    fmu.setReal([vr[n] for n in start], list(start.values()))
-                    fmu.exitInitializationMode()
+                    fmu = _instance(md, unzip, motion, params, vr)
                     samples = _time(fmu, vr, variant, inputs, steps, warmup)
                     fmu.terminate()
                     fmu.freeInstance()
-                    results[motion, setting, variant] = _stats(samples)
-    return results
+                    times[motion, setting, variant] = _stats(samples)
+            for setting, params in SETTINGS.items():
+                messages: list[tuple[int, str, str]] = []
+                fmu = _instance(md, unzip, motion, params, vr, messages)
+                _time(fmu, vr, "raw", inputs, steps, warmup)
+                fmu.terminate()
+                fmu.freeInstance()
+                c = _counts(messages)[warmup:]
+                c[:, 0] += c[:, 2]   # steps tried: accepted and rejected
+                counts[motion, setting] = (c.mean(axis=0), np.median(c, axis=0))
+    return times, counts
 
 
 def main() -> None:
@@ -132,10 +176,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--warmup", type=int, default=200)
     args = ap.parse_args()
-    res = run(args.steps, args.warmup)
+    res, counts = run(args.steps, args.warmup)
     print(f"plant FMU step: T = {T} s, {args.steps} iterations after {args.warmup} warm-up; "
-          f"default: Dormand-Prince 5(4), rel_tol = {PARAMETER['rel_tol'].default:g}, "
-          f"h_max = {PARAMETER['h_max'].default:g} s; anchor: RK4 1 ms (rel_tol = 0)")
+          f"default: Dormand-Prince 5(4) / Rosenbrock ROS4 where stiff, rel_tol = "
+          f"{PARAMETER['rel_tol'].default:g}, h_max = {PARAMETER['h_max'].default:g} s; "
+          f"anchor: RK4 1 ms (rel_tol = 0)")
     labels = {"api": "setReal+doStep+getReal (FMU2Slave API)",
               "raw": "setReal+doStep+getReal (preallocated ctypes)",
               "doStep": "doStep alone"}
@@ -148,6 +193,12 @@ def main() -> None:
             print(f"    {label:<46} {cells}")
         ratio = res[motion, "RK4 1 ms", "api"][0] / res[motion, "default", "api"][0]
         print(f"    anchor / default (API median): {ratio:.2f}x")
+        for setting in SETTINGS:
+            mean, med = counts[motion, setting]
+            print(f"    per doStep, {setting:<8} mean (median): steps {mean[0]:6.1f} ({med[0]:g}),"
+                  f" Rosenbrock {mean[1]:5.1f} ({med[1]:g}), rejected {mean[2]:4.1f} "
+                  f"({med[2]:g}), evaluations {mean[3]:6.1f} ({med[3]:g}), Jacobians "
+                  f"{mean[4]:5.1f} ({med[4]:g})")
     print(f"  target: median <= {TARGET_US:g} us (FMU2Slave API, default settings)")
 
 

@@ -785,13 +785,14 @@ static void rk4_step(const ModelData *d, double *x, double h) {
 
 #define MAX_SUBSTEPS 1.0e6 /* a doStep returns within a fraction of a second */
 
-/* Fixed-step RK4 in n = ceil(H / h_max) equal sub-steps. */
-static void integrate_fixed(const ModelData *d, double *x, double H, double h_max) {
+/* Fixed-step RK4 in n = ceil(H / h_max) equal sub-steps; returns n. */
+static long integrate_fixed(const ModelData *d, double *x, double H, double h_max) {
     /* the factor absorbs rounding (0.1 / 0.001 = 100.00000000000001) */
     long n = (long)ceil(H / h_max * (1.0 - 1e-12));
     if (n < 1) n = 1;
     const double h = H / (double)n;
     for (long k = 0; k < n; k++) rk4_step(d, x, h);
+    return n;
 }
 
 /* Embedded explicit Runge-Kutta pair, first same as last (docs/design.md §3.3).  The nodes c
@@ -1135,7 +1136,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
         if (rel_tol > 0.0) {
             status = integrate_adaptive(&inst->data, x, H, h_max, rel_tol, &stepper, &stats);
         } else {
-            integrate_fixed(&inst->data, x, H, h_max);
+            stats.accepted = integrate_fixed(&inst->data, x, H, h_max);
+            stats.evaluations = 4 * stats.accepted;
+            stepper.h = H / (double)stats.accepted;
         }
         FLUSH_DENORMALS_END;
     }
@@ -1157,15 +1160,14 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
         }
     }
     memcpy(&inst->data.real[VR_STATE0], x, sizeof(x));
-    inst->stepper = stepper;
+    log_msg(inst, fmi2OK, CAT_EVENTS, "fmi2DoStep: [%g, %g] s: %ld steps accepted (%ld "
+            "Rosenbrock), %ld rejected, %ld evaluations, %ld Jacobians, %ld switches; next %s, "
+            "h = %g s", tc, tc + H, stats.accepted, stats.rosenbrock, stats.rejected,
+            stats.evaluations, stats.jacobians, stats.switches,
+            rel_tol == 0.0 ? "RK4" : stepper.stiff ? "Rosenbrock" : "Dormand-Prince",
+            stepper.h);
+    if (rel_tol > 0.0) inst->stepper = stepper;
     inst->time = tc + H;
-    if (rel_tol > 0.0) {
-        log_msg(inst, fmi2OK, CAT_EVENTS, "fmi2DoStep: [%g, %g] s: %ld steps accepted (%ld "
-                "Rosenbrock), %ld rejected, %ld evaluations, %ld Jacobians, %ld switches; "
-                "next %s, h = %g s", tc, tc + H, stats.accepted, stats.rosenbrock,
-                stats.rejected, stats.evaluations, stats.jacobians, stats.switches,
-                stepper.stiff ? "Rosenbrock" : "Dormand-Prince", stepper.h);
-    }
     inst->dirty = 1;
     update(inst);
     return fmi2OK;
