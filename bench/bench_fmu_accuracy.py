@@ -1,14 +1,17 @@
 """Accuracy and cost of the plant FMU's Co-Simulation integrator against a tight reference.
 
-For each integrator setting (``rel_tol``, ``h_max``; ``rel_tol = 0`` is the fixed-step RK4)
-and each motion, the FMU runs 20 s of T = 0.1 s steps through FMPy and is compared with
-``plant_fmu.reference.simulate`` (DOP853 restarted at every input step, rtol = 1e-12,
-atol = 1e-13). Motions: the tests' excitation (sinusoidal torques within 2 N m, small
-disturbances, wheels reversing 8+ times) for four seeds, and a creep (0.05 N m per wheel,
-below Coulomb friction). Printed: the largest pose error [m, rad], velocity error and the
-median time of doStep alone, beside the target (1e-6 m at the default settings). Also the
-relative energy drift of a torque-free, frictionless spin over 60 s (eq. 10, variant 1).
-The figures back docs/design.md §3.3.
+For each integrator setting (``rel_tol``, ``h_max``; ``rel_tol = 0`` is the fixed-step RK4;
+``rel_tol > 0`` the error-controlled Dormand-Prince 5(4), switching to the Rosenbrock method
+ROS4 while the friction is stiff) and each motion, the FMU runs 20 s of T = 0.1 s steps
+through FMPy and is compared with ``plant_fmu.reference.simulate`` (DOP853 restarted at every
+input step, rtol = 1e-12, atol = 1e-13). Motions: the tests' excitation (sinusoidal torques
+within 2 N m, small disturbances, wheels reversing 8+ times) for four seeds; a creep (0.05 N m
+per wheel, below Coulomb friction: the moving robot comes to creep with its wheels in the
+steep zone of the friction); and seed 1 with two 4 s windows of torques below friction
+(stick, creep, move again: both switches, twice). Printed: the largest pose error [m, rad],
+velocity error and the median time of doStep alone, beside the target (1e-6 m at the default
+settings). Also the relative energy drift of a torque-free, frictionless spin over 60 s
+(eq. 10, variant 1). The figures back docs/design.md §3.3.
 
 Usage: python bench/bench_fmu_accuracy.py
 """
@@ -52,6 +55,14 @@ def creep() -> np.ndarray:
     return u
 
 
+def stick_and_go() -> np.ndarray:
+    """(STEPS, 7): excitation seed 1 with torques below friction on [2, 6) s and [10, 14) s."""
+    u = sinusoidal_inputs(STEPS, T, 1)
+    for a, b in ((20, 60), (100, 140)):
+        u[a:b] = [0.05, -0.04, 0.06, 0.03, 0.0, 0.0, 0.0]
+    return u
+
+
 class Runner:
     """FMU instances from one extracted FMU."""
 
@@ -89,13 +100,15 @@ class Runner:
 def _label(s: dict[str, float]) -> str:
     if s["rel_tol"] == 0.0:
         return f"RK4 h_max={s['h_max']:g}"
-    return f"DP5(4) rel_tol={s['rel_tol']:g} h_max={s.get('h_max', PARAMETER['h_max'].default):g}"
+    h_max = s.get("h_max", PARAMETER["h_max"].default)
+    return f"DP5(4)/ROS4 rel_tol={s['rel_tol']:g} h_max={h_max:g}"
 
 
 def main() -> None:
     start = dict(zip(("x0", "y0", "phi0", "vx0", "vy0", "vphi0"), STATE0[:6], strict=True))
     motions = {f"excitation seed {s}": sinusoidal_inputs(STEPS, T, s) for s in (1, 2, 3, 4)}
     motions["creep"] = creep()
+    motions["stick and go"] = stick_and_go()
     p = RobotParams()
     with tempfile.TemporaryDirectory() as tmp:
         runner = Runner(tmp)
@@ -109,7 +122,7 @@ def main() -> None:
             for s in SETTINGS:
                 states, med = runner.run(u, {**start, **s})
                 err = np.abs(states - ref).max(axis=0)
-                print(f"    {_label(s):<36} pose {err[:3].max():8.1e}  velocity "
+                print(f"    {_label(s):<41} pose {err[:3].max():8.1e}  velocity "
                       f"{err[3:6].max():8.1e}  doStep median {med:6.1f} us")
         spin = RobotParams(model_variant=1, fc=(0.0,) * 4, D_theta=0.0)
         physical = {k: v for k, v in spin.values().items() if k != "model_variant"}
@@ -118,7 +131,7 @@ def main() -> None:
             states, _ = runner.run(np.zeros((600, 7)), {**physical, "vx0": 0.8, "vy0": -0.5,
                                                         "vphi0": 1.3, "phi0": 0.4, **s}, 1)
             energy = np.array([kinetic_energy(x, spin) for x in states])
-            print(f"    {_label(s):<36} {np.abs(energy / energy[0] - 1).max():8.1e}")
+            print(f"    {_label(s):<41} {np.abs(energy / energy[0] - 1).max():8.1e}")
 
 
 if __name__ == "__main__":

@@ -115,9 +115,10 @@ def _stats(plant) -> list[tuple]:
     return [(*map(int, r[:6]), r[6]) for r in rows]
 
 
-def _reference(u: np.ndarray) -> np.ndarray:
+def _reference(u: np.ndarray, p: RobotParams | None = None) -> np.ndarray:
     times = np.arange(len(u) + 1) * T
-    return simulate(RobotParams(), times, u[:, :4], u[:, 4:], STATE0, rtol=1e-12, atol=1e-13)
+    return simulate(p or RobotParams(), times, u[:, :4], u[:, 4:], STATE0, rtol=1e-12,
+                    atol=1e-13)
 
 
 def _check_close(states: np.ndarray, ref: np.ndarray) -> None:
@@ -128,17 +129,21 @@ def _check_close(states: np.ndarray, ref: np.ndarray) -> None:
     assert err[6:].max() <= 1e-5, err
 
 
-def test_sticking_and_reversing_wheels_match_reference(make_plant, excitation) -> None:
+@pytest.mark.parametrize(("variant", "friction"), [(0, {}), (1, {"fs": 0.08, "w_s": 0.3})])
+def test_sticking_and_reversing_wheels_match_reference(make_plant, excitation, variant: int,
+                                                       friction: dict) -> None:
     """20 s at the default settings: the tests' reversing excitation with two 4 s windows of
     torques below friction. The robot coasts to a creep in each (Rosenbrock), then moves
-    again (Dormand-Prince): the pose stays within 1e-6 m of the tight reference."""
+    again (Dormand-Prince): the pose stays within 1e-6 m of the tight reference (also with
+    eq. (10) and the Stribeck term)."""
     u = excitation(200, T, seed=1)
     for a, b in ((20, 60), (100, 140)):
         u[a:b] = STICKING
+    p = RobotParams(model_variant=variant, **friction)
     plant = _logged_plant(make_plant)
-    plant.initialize(START)
+    plant.initialize({**p.values(), **START})
     states = plant.run(u, T)
-    _check_close(states, _reference(u))
+    _check_close(states, _reference(u, p))
     stats = _stats(plant)
     assert len(stats) == 200
     assert sum(s[5] for s in stats) == 4          # in and out of each window
