@@ -819,8 +819,8 @@ static const Tableau DOPRI5 = {
 };
 
 /* Rosenbrock method (linearly implicit; Hairer & Wanner, Solving ODE II, 2nd ed. 1996,
-   section IV.7, in the form of eq. (7.4') there without the time derivative, the inputs being
-   held):
+   section IV.7), in the form of the authors' codes, free of matrix-vector products, and
+   without the time derivative (the inputs are held):
        (I / (h gamma) - J) K_i = f(x + sum_j a_ij K_j) + sum_j (c_ij / h) K_j,   j < i,
        x_new = x + sum_i m_i K_i,   local error estimate sum_i e_i K_i,
    with J = df/dx at x, exact (model_jacobian): a Rosenbrock method's order needs it.  The
