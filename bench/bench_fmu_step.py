@@ -195,8 +195,8 @@ def main() -> None:
         print(f"    anchor / default (API median): {ratio:.2f}x")
         for setting in SETTINGS:
             mean, med = counts[motion, setting]
-            print(f"    per doStep, {setting:<8} mean (median): steps {mean[0]:6.1f} ({med[0]:g}),"
-                  f" Rosenbrock {mean[1]:5.1f} ({med[1]:g}), rejected {mean[2]:4.1f} "
+            print(f"    per doStep, {setting:<8} mean (median): steps tried {mean[0]:6.1f} "
+                  f"({med[0]:g}), Rosenbrock {mean[1]:5.1f} ({med[1]:g}), rejected {mean[2]:4.1f} "
                   f"({med[2]:g}), evaluations {mean[3]:6.1f} ({med[3]:g}), Jacobians "
                   f"{mean[4]:5.1f} ({med[4]:g})")
     print(f"  target: median <= {TARGET_US:g} us (FMU2Slave API, default settings)")
