@@ -1144,7 +1144,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     }
     if (status == INTEGRATE_TOO_MANY_STEPS) {
         log_error(inst, "fmi2DoStep: step %g s needs more than %g sub-steps at rel_tol = %g "
-                        "(the model is too stiff for the tolerance)", H, MAX_SUBSTEPS, rel_tol);
+                        "(the motion is too fast for the tolerance)", H, MAX_SUBSTEPS, rel_tol);
         return fmi2Error;
     }
     if (status == INTEGRATE_STEP_UNDERFLOW) {
