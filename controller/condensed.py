@@ -19,6 +19,8 @@ sequence of numpy products into preallocated buffers: the state equalities (the 
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import time
 from dataclasses import dataclass
 
@@ -27,11 +29,17 @@ import daqp
 import numpy as np
 import scipy.sparse as sp
 
+from controller.kernel import FUNCTIONS, Kernel, load_kernel
+
 DAQP_INF = 1e30
 """DAQP's infinite bound."""
 
 REDUCED_COST_TOL = 1e-9
 """Relative tolerance on the reduced costs of the fixed slacks (see ``CondensedQP.solve``)."""
+
+KERNEL_CHECK_TOL = 1e-9
+"""Largest relative difference between the kernel's QP and CVXPY's data accepted at
+construction (``CondensedQP.kernel_errors``; measured ~1e-15)."""
 
 DAQP_EXIT_FLAGS = {
     2: "soft optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
@@ -191,64 +199,46 @@ class CondensedQP:
         if not active[:nd].all():
             raise ValueError("CondensedQP: the kept variables must list those that drive "
                              "the states or have a quadratic cost first")
-        lin = slice(nx + nd, nw)  # the slacks, in w
 
-        # x = Gamma k + g from D^-1 A_s: x = N x + R [k_d; 1] with N = I - D^-1 A_sx strictly
-        # lower triangular and R = -D^-1 [A_sk,d | b_s], by forward substitution in stages:
-        # the rows of a stage depend on earlier ones only (x_{j+1} on x_j), so per stage
-        # x[rows] = N[rows, cols] x[cols] + R[rows], one product of the stage's columns
+        # x = Gamma k_d + g from D^-1 A_s: x = N x + R (k_d; 1) with N = I - D^-1 A_sx
+        # strictly lower triangular and R = -D^-1 [A_sk,d | b_s], by forward substitution
+        # (the kernel). Each entry of [N | R_k]: base + coef * theta[tix] (coef 0 when
+        # constant); R's last column, the offset g_rhs, is an affine map of theta.
         scale = -1.0 / diag
-        self._system = np.zeros(nx * nx + nx * (nd + 1))  # N (C order), then R (F order)
-        self._N = self._system[:nx * nx].reshape(nx, nx)
-        self._R = self._system[nx * nx:].reshape((nx, nd + 1), order="F")
-        self._N[:] = scale[:, None] * const_s[:, :nx]
-        np.fill_diagonal(self._N, 0.0)
-        self._R[:, :nd] = scale[:, None] * const_s[:, nx:nx + nd]
-        flat = np.where(c < nx, r * nx + c, nx * nx + (c - nx) * nx + r)
-        self._s_index = flat
-        self._s_base = scale[r] * const_s[r, c]
-        self._s_coef = scale[r] * moving_s.data
-        self._s_col = moving_s.indices
-        self._s_values = np.empty(flat.size)
-        map_g = scale[:, None] * b_map(state_rows)  # theta -> R[:, nd]
-        lower_part = pattern[:, :nx] & ~np.eye(nx, dtype=bool)
-        stage = np.zeros(nx, dtype=int)
-        for i in range(nx):
-            stage[i] = 1 + stage[:i][lower_part[i, :i]].max(initial=-1)
-        if np.any(np.diff(stage) < 0):
-            raise ValueError("CondensedQP: the state equalities are not ordered by stage")
-        self._j2 = np.zeros((nw + 1, nd + 1))  # J2 below; its first rows: [Gamma, g]
-        self._x = self._j2[:nx]
-        first = int((stage == 0).sum())
-        self._first = (self._x[:first], self._R[:first])
-        self._stages = []  # views (N block, x used, x out, R out) per stage
-        for j in range(1, stage.max() + 1):
-            rows = np.flatnonzero(stage == j)
-            used = np.flatnonzero(lower_part[rows].any(axis=0))
-            rs, cs = slice(rows[0], rows[-1] + 1), slice(used[0], used[-1] + 1)
-            self._stages.append((self._N[rs, cs], self._x[cs], self._x[rs], self._R[rs]))
+        system = scale[:, None] * const_s[:, :nx + nd]
+        system[np.arange(nx), np.arange(nx)] = 0.0
+        coef = np.zeros_like(system)
+        tix = np.full(system.shape, nth - 1)
+        coef[r, c], tix[r, c] = scale[r] * moving_s.data, moving_s.indices
+        s_pattern = (system != 0) | (coef != 0)
+        sr, sc = np.nonzero(s_pattern)
+        map_g = scale[:, None] * b_map(state_rows)
         # J2 = [[Gamma, g], [E, 0], [0, k_lin], [0, 1]]: (w; 1) = J2 (k_d; 1) with the slacks
-        # fixed at k_lin; Hessian and gradient of the fixed-slack QP: blocks of
-        # J2' [[Pw, qw], [qw', 0]] J2
-        self._j2[nx:nx + nd, :nd] = np.eye(nd)
-        self._j2[nw, nd] = 1.0
-        self._pw_aug = np.zeros((nw + 1, nw + 1))
-        self._pw_aug[:nw, :nw] = pw
-        self._pj = np.empty((nw + 1, nd + 1))
-        self._h2 = np.empty((nd + 1, nd + 1))
+        # fixed at k_lin; its pattern (Gamma's from the system's, row after row) bounds the
+        # kernel's loops
+        j2_pattern = np.zeros((nw + 1, nd + 1), dtype=bool)
+        j2_pattern[:nx, nd] = True
+        for i in range(nx):
+            j2_pattern[i, :nd] |= s_pattern[i, nx:]
+            j2_pattern[i] |= j2_pattern[np.flatnonzero(s_pattern[i, :nx])].any(axis=0)
+        j2_pattern[np.arange(nx, nx + nd), np.arange(nd)] = True
+        j2_pattern[nx + nd:, nd] = True
+        j2 = np.zeros((nw + 1, nd + 1))
+        j2[np.arange(nx, nx + nd), np.arange(nd)] = 1.0
+        j2[nw, nd] = 1.0
 
         # simple bounds (rows on one kept variable): per variable, the tightest of its rows,
         # each row scaled to k_i <= rhs / coef (or >=); in slots (slot j: the j-th row of
         # every variable, DAQP_INF where it has fewer)
         var = np.argmax(cw[:, nx:] != 0, axis=1)
-        coef = cw[np.arange(cw.shape[0]), nx + var]
+        coef_k = cw[np.arange(cw.shape[0]), nx + var]
 
         def slots(sign: float) -> np.ndarray:
-            rows = [np.flatnonzero(single & (var == i) & (sign * coef > 0)) for i in range(nk)]
+            rows = [np.flatnonzero(single & (var == i) & (sign * coef_k > 0)) for i in range(nk)]
             out = np.zeros((max(1, max(len(x) for x in rows)), nk, nth))
             out[:, :, -1] = sign * DAQP_INF
             for i, ri in enumerate(rows):
-                out[:len(ri), i] = rhs_map[ri] / coef[ri, None]
+                out[:len(ri), i] = rhs_map[ri] / coef_k[ri, None]
             return out
 
         upper_map, lower_map = slots(1.0), slots(-1.0)
@@ -257,36 +247,69 @@ class CondensedQP:
         nu, nl, ngen = upper_map.shape[0] * nk, lower_map.shape[0] * nk, general.size
         map_b = np.vstack([upper_map.reshape(nu, nth), lower_map.reshape(nl, nth),
                            rhs_map[general], cost_lin[None, :]])
-        self._b = np.empty(map_b.shape[0])
-        # each affine map reads a few parameters (x0, the reference, ...): their entries of
-        # theta, gathered per solve into a buffer
-        self._maps = []
-        self._qw = self._pw_aug[-1, :-1]  # the gradient's map writes the last row
-        for m, out in ((map_b, self._b), (map_g, self._R[:, nd]), (qw_map, self._qw)):
-            used = np.flatnonzero(m.any(axis=0))
-            self._maps.append((np.ascontiguousarray(m[:, used]), used, np.empty(used.size),
-                               out))
-        self._upper = self._b[:nu].reshape(-1, nk)
-        self._lower = self._b[nu:nu + nl].reshape(-1, nk)
-        self._rhs = self._b[nu + nl:nu + nl + ngen]
-        self._cg = np.ascontiguousarray(cw[general])  # general rows, on w
-        self._ck_lin_t = np.ascontiguousarray(cw[general][:, lin].T)
-        # DAQP's data of the fixed-slack QP
-        self._hq = np.empty((nd, nd))
-        self._fq = np.empty(nd)
-        self._aq = np.empty((ngen, nd))
-        self._offset = np.empty(ngen)
-        self._bu = np.empty(nd + ngen)
-        self._bl = np.full(nd + ngen, -DAQP_INF)
-        self._kk = np.ones(nd + 1)
-        # views of the buffers, taken once
-        j2, h2 = self._j2, self._h2
-        self._slices = (
-            self._pw_aug[:-1, -1], self._lower[:, nd:], j2[nx + nd:-1, nd], h2[:nd, :nd],
-            h2[:nd, nd], j2[:-1, :nd], j2[:-1, nd], self._upper[:, :nd], self._bu[:nd],
-            self._lower[:, :nd], self._bl[:nd], self._bu[nd:])
-        self._qw_lin = self._qw[nx + nd:]
+        cg = cw[general]  # the general rows, on w
+        cq_i, cq_j = np.nonzero(cost_quad)
+
+        # the kernel's struct: sizes, the constant matrices (CSR), the buffers
         self._n = (nx, nd, nk)
+        self._keep: list[np.ndarray] = []  # every array the struct points to
+        kern = Kernel(nth=nth, nx=nx, nd=nd, nk=nk, ngen=ngen, nup=nu, nlow=nl,
+                      ncq=cq_i.size, reduced_tol=REDUCED_COST_TOL)
+
+        def point(name: str, array: np.ndarray) -> np.ndarray:
+            """Set field ``name`` to ``array``'s address; keep it alive; return it."""
+            self._keep.append(array)
+            setattr(kern, name, array.ctypes.data)
+            return array
+
+        def csr(prefix: str, matrix: np.ndarray) -> None:
+            m = sp.csr_array(matrix)
+            point(f"{prefix}_ptr", m.indptr.astype(np.int32))
+            point(f"{prefix}_col", m.indices.astype(np.int32))
+            point(f"{prefix}_val", m.data.astype(float))
+
+        for prefix, matrix in (("b", map_b), ("g", map_g), ("q", qw_map), ("p", pw),
+                               ("c", cg)):
+            csr(prefix, matrix)
+        point("s_ptr", np.concatenate([[0], np.cumsum(s_pattern.sum(axis=1))]).astype(np.int32))
+        point("s_col", sc.astype(np.int32))
+        point("s_tix", tix[sr, sc].astype(np.int32))
+        point("s_base", system[sr, sc].copy())
+        point("s_coef", coef[sr, sc].copy())
+        point("j_ptr", np.concatenate([[0], np.cumsum(j2_pattern.sum(axis=1))]).astype(np.int32))
+        point("j_col", np.nonzero(j2_pattern)[1].astype(np.int32))
+        point("cq_i", cq_i.astype(np.int32))
+        point("cq_j", cq_j.astype(np.int32))
+        point("cq_v", cost_quad[cq_i, cq_j].copy())
+        self._theta = point("theta", self._theta)
+        self._b = point("b", np.zeros(map_b.shape[0]))
+        point("g_rhs", np.zeros(nx))
+        self._qw = point("qw", np.zeros(nw))
+        self._j2 = point("j2", j2)
+        point("v", np.zeros((nw, nd + 1)))
+        # DAQP's data of the fixed-slack QP and of the whole QP (simple bounds first), its
+        # solutions, the result
+        self._hq = point("hq", np.zeros((nd, nd)))
+        self._fq = point("fq", np.zeros(nd))
+        self._aq = point("aq", np.zeros((ngen, nd)))
+        self._bu = point("bu", np.zeros(nd + ngen))
+        self._bl = point("bl", np.full(nd + ngen, -DAQP_INF))
+        self._k = point("k", np.zeros(nd))
+        self._lam = point("lam", np.zeros(nd + ngen))
+        self._hc = point("hc", np.zeros((nk, nk)))
+        self._fc = point("fc", np.zeros(nk))
+        self._ac = point("ac", np.zeros((ngen, nk)))
+        self._buw = point("buw", np.zeros(nk + ngen))
+        self._blw = point("blw", np.full(nk + ngen, -DAQP_INF))
+        self._kw = point("kw", np.zeros(nk))
+        point("reduced", np.zeros(max(1, nk - nd)))
+        self._w = point("w", np.zeros(nw))
+        self._out = point("out", np.zeros(2))
+        self._struct = kern
+        self._lib = load_kernel()
+        address = ctypes.addressof(kern)
+        self._condense, self._accept, self._whole, self._whole_back = (
+            functools.partial(getattr(self._lib, name), address) for name in FUNCTIONS)
 
         # the maps must reproduce CVXPY's own data at the current values (at a random w)
         for view, p in zip(self._views, parameters, strict=True):
@@ -309,41 +332,85 @@ class CondensedQP:
         if not all(checks):
             raise ValueError(f"CondensedQP: the extracted maps do not match CVXPY's data "
                              f"{checks}")
+        # and the kernel's condensed QP must be CVXPY's, at random parameter values
+        self._reference = (prog, parameters, J, Jt, state_rows, ineq_rows[general],
+                           upper_map, lower_map)
+        rng = np.random.default_rng(1)
+        errors = self.kernel_errors([rng.standard_normal(p.shape) for p in parameters])
+        if max(errors.values()) > KERNEL_CHECK_TOL:
+            raise ValueError(f"CondensedQP: the kernel's condensed QP does not match CVXPY's "
+                             f"data: {errors}")
 
     def __reduce__(self) -> tuple:
-        """Pickled as its construction: its buffers are views of each other."""
+        """Pickled as its construction: the kernel and its buffers are rebuilt."""
         return (CondensedQP, self._args)
 
-    def _condense(self) -> None:
-        """Evaluate the maps at ``self._theta`` and condense (docs/design.md §4.2a):
-        ``[Gamma, g]`` in ``self._x`` and the fixed-slack QP in ``_hq, _fq, _aq, _bu, _bl``
-        (Hessian, gradient, general rows, upper and lower bounds: simple bounds first)."""
-        (qw_col, lower_lin, k_lin, hq, fq, j2_kd, j2_one, upper_kd, bu_kd, lower_kd, bl_kd,
-         bu_gen) = self._slices
+    def kernel_errors(self, values: list[np.ndarray]) -> dict[str, float]:
+        """Largest relative differences between the kernel's condensed QPs and CVXPY's own
+        data (``apply_parameters``) at the given parameter values, at random points.
+
+        The fixed-slack QP and the whole QP, each at a random point ``k`` (slacks >= 0) mapped
+        back by the kernel to ``w``: the dynamics' residual of CVXPY's equalities at ``w``;
+        CVXPY's objective at ``w`` against the kernel's cost and against the condensed
+        quadratic (Hessian, gradient) relative to its value at ``k = 0``; CVXPY's general
+        inequality rows against the condensed rows; the bounds against the slot maps.
+
+        Parameters
+        ----------
+        values : list of numpy.ndarray
+            One value per parameter (as for :meth:`solve`).
+
+        Returns
+        -------
+        dict of str to float
+            Per quantity, the largest difference over ``max(1, the largest magnitude)``.
+        """
+        prog, parameters, J, Jt, state_rows, general_rows, upper_map, lower_map = (
+            self._reference)
+        nx, nd, nk = self._n
+        for view, value in zip(self._views, values, strict=True):
+            view[...] = value
         th = self._theta
-        for matrix, used, entries, out in self._maps:
-            th.take(used, out=entries)
-            np.dot(matrix, entries, out=out)
-        qw_col[:] = self._qw
-        vals = self._s_values
-        th.take(self._s_col, out=vals)
-        vals *= self._s_coef
-        vals += self._s_base
-        self._system[self._s_index] = vals
-        np.copyto(*self._first)
-        for n_block, x_used, x_out, r_out in self._stages:
-            np.matmul(n_block, x_used, out=x_out)
-            x_out += r_out
-        np.maximum.reduce(lower_lin, axis=0, out=k_lin)  # the slacks at their lower bounds
-        np.matmul(self._pw_aug, self._j2, out=self._pj)
-        np.matmul(self._j2.T, self._pj, out=self._h2)
-        np.copyto(self._hq, hq)
-        np.copyto(self._fq, fq)
-        np.matmul(self._cg, j2_kd, out=self._aq)
-        np.matmul(self._cg, j2_one, out=self._offset)
-        np.minimum.reduce(upper_kd, axis=0, out=bu_kd)
-        np.maximum.reduce(lower_kd, axis=0, out=bl_kd)
-        np.subtract(self._rhs, self._offset, out=bu_gen)
+        P, q, d, A, b = prog.apply_parameters(
+            {p.id: np.array(view) for p, view in zip(parameters, self._views, strict=True)},
+            quad_obj=True)
+        P = P.toarray()
+        P = np.triu(P) + np.triu(P, 1).T  # CVXPY may store the upper triangle only
+
+        def at(kw: np.ndarray) -> tuple[float, float, np.ndarray, float]:
+            """The kernel's cost at kw; CVXPY's objective, rows and largest |z| there."""
+            self._kw[:] = kw
+            self._whole_back()
+            z = J @ self._w + Jt @ th
+            return self._out[0], 0.5 * z @ P @ z + q @ z + d, A @ z + b, np.abs(z).max()
+
+        def rel(a: np.ndarray, b: np.ndarray) -> float:
+            a, b = np.atleast_1d(a), np.atleast_1d(b)
+            return float(np.abs(a - b).max() / max(1.0, np.abs(a).max(), np.abs(b).max()))
+
+        rng = np.random.default_rng(2)
+        self._condense()
+        self._whole()
+        k_lin = self._j2[nx + nd:nx + nk, nd]
+        errors: dict[str, float] = {}
+        for name, kw, hess, grad, rows, rhs in (
+                ("fixed", np.concatenate([rng.standard_normal(nd), k_lin]), self._hq,
+                 self._fq, self._aq, self._bu[nd:]),
+                ("whole", np.concatenate([rng.standard_normal(nd), rng.random(nk - nd)]),
+                 self._hc, self._fc, self._ac, self._buw[nk:])):
+            free = kw[:nd] if name == "fixed" else kw
+            cost, objective, res, size = at(kw)
+            objective0 = at(kw * (np.arange(nk) >= free.size))[1]
+            errors[f"{name} dynamics"] = np.abs(res[state_rows]).max() / max(1.0, size)
+            errors[f"{name} cost"] = rel(cost, objective)
+            errors[f"{name} Hessian, gradient"] = rel(
+                0.5 * free @ hess @ free + grad @ free, objective - objective0)
+            errors[f"{name} general rows"] = rel(rows @ free - rhs, -res[general_rows])
+        upper, lower = upper_map @ th, lower_map @ th
+        errors["bounds"] = max(rel(self._bu[:nd], upper.min(0)[:nd]),
+                               rel(self._bl[:nd], lower.max(0)[:nd]),
+                               rel(self._buw[:nk], upper.min(0)), rel(self._blw[:nk], lower.max(0)))
+        return errors
 
     def solve(self, values: list[np.ndarray], **settings: float) -> CondensedSolution:
         """Solve for the given parameter values, without touching the CVXPY parameters.
@@ -354,7 +421,8 @@ class CondensedQP:
         exact active-set optimum; it is the optimum of the whole QP when the reduced costs
         of the fixed variables, ``fc + Ac' lambda`` (their Hessian rows are zero), are >= 0
         (KKT with the bounds' multipliers; for the soft bounds of eq. 18: the exact L1
-        penalty exceeds the multipliers). Otherwise the whole QP is solved (proximal).
+        penalty exceeds the multipliers). Otherwise the whole QP is solved (proximal). The
+        arithmetic around ``daqp.solve`` is the kernel's (``controller/condense.c``).
 
         Parameters
         ----------
@@ -372,7 +440,6 @@ class CondensedQP:
         for view, value in zip(self._views, values, strict=True):
             view[...] = value
         self._condense()
-        nd = self._n[1]
         elapsed = 0.0
         if self._fixed_slacks:
             t0 = time.perf_counter()
@@ -380,38 +447,25 @@ class CondensedQP:
                                           **settings)
             elapsed = time.perf_counter() - t0
             if flag == 1:
-                qw_lin = self._qw_lin
-                reduced = self._ck_lin_t @ info["lam"][nd:] + qw_lin
-                if reduced.min() >= -REDUCED_COST_TOL * max(1.0, np.abs(qw_lin).max()):
-                    self._kk[:nd] = k
-                    return self._solution(self._j2 @ self._kk, 1, elapsed)
-        w, flag, solve_ms = self._solve_whole(settings)
-        return self._solution(w, flag, elapsed + solve_ms)
-
-    def _solve_whole(self, settings: dict) -> tuple[np.ndarray, int, float]:
-        """DAQP on the whole QP, slacks free; returns ``((w; 1), flag, seconds)``."""
-        nx, nd, nk = self._n
-        ngen = self._rhs.size
-        hc = np.zeros((nk, nk))
-        hc[:nd, :nd] = self._hq
-        fc = np.concatenate([self._fq, self._qw_lin])
-        ac = np.hstack([self._aq, self._ck_lin_t.T])
-        gen = self._rhs - self._cg[:, :nx] @ self._x[:, nd]
-        bu = np.concatenate([self._upper.min(axis=0), gen])
-        bl = np.concatenate([self._lower.max(axis=0), np.full(ngen, -DAQP_INF)])
+                self._k[:] = k
+                self._lam[:] = info["lam"]
+                if self._accept():
+                    return self._solution(1, elapsed)
+        self._whole()
         t0 = time.perf_counter()
-        k, _, flag, _ = daqp.solve(hc, fc, ac, bu, bl, **settings)
-        elapsed = time.perf_counter() - t0
-        x = self._x[:, :nd] @ k[:nd] + self._x[:, nd]
-        return np.concatenate([x, k, [1.0]]), int(flag), elapsed
+        k, _, flag, _ = daqp.solve(self._hc, self._fc, self._ac, self._buw, self._blw,
+                                   **settings)
+        elapsed += time.perf_counter() - t0
+        if flag == 1:
+            self._kw[:] = k
+            self._whole_back()
+        return self._solution(int(flag), elapsed)
 
-    def _solution(self, w: np.ndarray, flag: int, seconds: float) -> CondensedSolution:
-        """The solution ``(w; 1)`` as the variables' values, with the cost."""
+    def _solution(self, flag: int, seconds: float) -> CondensedSolution:
+        """The kernel's result ``w`` as the variables' values, with the cost."""
         if flag != 1:
             return CondensedSolution(flag=flag, solve_ms=seconds * 1e3)
-        th = self._theta[self._cost_theta]
-        cost = 0.5 * w @ (self._pw_aug @ w) + th @ (self._cost_quad @ th) + self._b[-1]
+        w = self._w.copy()
         values = {vid: w[s].reshape(shape, order="F") for vid, shape, s in self._layout}
         return CondensedSolution(flag=1, solve_ms=seconds * 1e3, values=values,
-                                 cost=float(cost),
-                                 finite=bool(np.isfinite(w).all() and np.isfinite(cost)))
+                                 cost=float(self._out[0]), finite=bool(self._out[1]))
