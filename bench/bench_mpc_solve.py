@@ -55,9 +55,10 @@ def closed_loop(params: RobotParams, settings: MPCSettings, solves: int,
     solve_ms, call_ms, errors, failures, inputs = [], [], [], 0, []
     for k in range(solves):
         t = k * T
-        inputs.append((state[:6].copy(), lemniscate(t + T * np.arange(1, n + 1)), u_prev))
-        c0 = time.perf_counter()
-        sol = mpc.solve(state[:6], lemniscate(t + T * np.arange(1, n + 1)), u_prev)
+        reference = lemniscate(t + T * np.arange(1, n + 1))
+        inputs.append((state[:6].copy(), reference, u_prev))
+        c0 = time.perf_counter()  # the reference is evaluated before: only MPC.solve is timed
+        sol = mpc.solve(state[:6], reference, u_prev)
         call_ms.append((time.perf_counter() - c0) * 1e3)
         if sol.ok and sol.u is not None:
             solve_ms.append(sol.solve_ms)

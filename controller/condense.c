@@ -37,8 +37,9 @@ typedef struct {
        lower triangular) and nx..nx+nd-1 (R's input columns): value = base + coef * theta[tix] */
     const int *s_ptr, *s_col, *s_tix;
     const double *s_base, *s_coef;
-    /* column pattern of J2 ((nw + 1) x (nd + 1), (w; 1) = J2 (k_d; 1)), CSR */
-    const int *j_ptr, *j_col;
+    /* pattern of J2 ((nw + 1) x (nd + 1), (w; 1) = J2 (k_d; 1)): per row, the span
+       [j_lo, j_hi) of its nonzero input columns, and its last column (nd) */
+    const int *j_lo, *j_hi;
     /* Hessian in w (nw x nw) and general rows on w (ngen x nw), CSR */
     const int *p_ptr, *p_col;
     const double *p_val;
@@ -49,12 +50,12 @@ typedef struct {
     const int *cq_i, *cq_j;
     const double *cq_v;
     double reduced_tol;  /* relative tolerance on the reduced costs */
-    /* buffers: theta; b; g_rhs; qw; J2 (row-major); V = Pw J2 + qw e';
+    /* buffers: theta; b; g_rhs; qw; J2 (row-major);
        fixed-slack QP hq (nd x nd), fq, aq (ngen x nd), bu, bl (nd + ngen); DAQP's k (nd)
        and lam (nd + ngen); whole QP hc (nk x nk), fc, ac (ngen x nk), buw, blw
        (nk + ngen), its k (nk); the slacks' reduced costs (nk - nd); result w (nw) and
        out = [cost, finite] */
-    double *theta, *b, *g_rhs, *qw, *j2, *v;
+    double *theta, *b, *g_rhs, *qw, *j2;
     double *hq, *fq, *aq, *bu, *bl, *k, *lam;
     double *hc, *fc, *ac, *buw, *blw, *kw;
     double *reduced, *w, *out;
@@ -106,31 +107,28 @@ EXPORT int mwmr_condense(const Kernel *c) {
                 xi[j - nx] += val;
             } else {
                 const double *xj = j2 + j * m;
-                for (int p = c->j_ptr[j]; p < c->j_ptr[j + 1]; p++)
-                    xi[c->j_col[p]] += val * xj[c->j_col[p]];
+                for (int a = c->j_lo[j]; a < c->j_hi[j]; a++) xi[a] += val * xj[a];
+                xi[nd] += val * xj[nd];
             }
         }
     }
-    /* V = Pw J2[:nw] + qw e_nd' (nw x m) */
+    /* [hq, fq] = J2[:, :nd]' V with V = Pw J2[:nw] + qw e_nd', one row of V at a time: the
+       upper triangle of hq, then mirrored */
+    for (int a = 0; a < nd * nd; a++) c->hq[a] = 0.0;
+    for (int a = 0; a < nd; a++) c->fq[a] = 0.0;
+    double vr[m];
     for (int r = 0; r < nw; r++) {
-        double *vr = c->v + r * m;
+        if (c->p_ptr[r] == c->p_ptr[r + 1] && c->qw[r] == 0.0) continue;
         for (int a = 0; a < m; a++) vr[a] = 0.0;
         for (int e = c->p_ptr[r]; e < c->p_ptr[r + 1]; e++) {
             const int s = c->p_col[e];
             const double pv = c->p_val[e], *js = j2 + s * m;
-            for (int p = c->j_ptr[s]; p < c->j_ptr[s + 1]; p++)
-                vr[c->j_col[p]] += pv * js[c->j_col[p]];
+            for (int a = c->j_lo[s]; a < c->j_hi[s]; a++) vr[a] += pv * js[a];
+            vr[nd] += pv * js[nd];
         }
         vr[nd] += c->qw[r];
-    }
-    /* [hq, fq] = J2[:, :nd]' V: the upper triangle of hq, then mirrored */
-    for (int a = 0; a < nd * nd; a++) c->hq[a] = 0.0;
-    for (int a = 0; a < nd; a++) c->fq[a] = 0.0;
-    for (int r = 0; r < nw; r++) {
-        const double *vr = c->v + r * m, *jr = j2 + r * m;
-        for (int p = c->j_ptr[r]; p < c->j_ptr[r + 1]; p++) {
-            const int a = c->j_col[p];
-            if (a == nd) continue;
+        const double *jr = j2 + r * m;
+        for (int a = c->j_lo[r]; a < c->j_hi[r]; a++) {
             const double ja = jr[a];
             double *ha = c->hq + a * nd;
             for (int b = a; b < nd; b++) ha[b] += ja * vr[b];
@@ -147,11 +145,8 @@ EXPORT int mwmr_condense(const Kernel *c) {
         for (int e = c->c_ptr[g]; e < c->c_ptr[g + 1]; e++) {
             const int r = c->c_col[e];
             const double cv = c->c_val[e], *jr = j2 + r * m;
-            for (int p = c->j_ptr[r]; p < c->j_ptr[r + 1]; p++) {
-                const int a = c->j_col[p];
-                if (a == nd) offset += cv * jr[nd];
-                else ag[a] += cv * jr[a];
-            }
+            for (int a = c->j_lo[r]; a < c->j_hi[r]; a++) ag[a] += cv * jr[a];
+            offset += cv * jr[nd];
         }
         c->bu[nd + g] = rhs[g] - offset;
     }
@@ -199,11 +194,8 @@ EXPORT int mwmr_accept(const Kernel *c) {
     /* w = J2 (k_d; 1) */
     for (int r = 0; r < nx + nk; r++) {
         const double *jr = c->j2 + r * m;
-        double s = 0.0;
-        for (int p = c->j_ptr[r]; p < c->j_ptr[r + 1]; p++) {
-            const int a = c->j_col[p];
-            s += jr[a] * (a == nd ? 1.0 : c->k[a]);
-        }
+        double s = jr[nd];
+        for (int a = c->j_lo[r]; a < c->j_hi[r]; a++) s += jr[a] * c->k[a];
         c->w[r] = s;
     }
     finish(c);
@@ -238,11 +230,8 @@ EXPORT void mwmr_whole_back(const Kernel *c) {
     const int nx = c->nx, nd = c->nd, nk = c->nk, m = nd + 1;
     for (int r = 0; r < nx; r++) {
         const double *jr = c->j2 + r * m;
-        double s = 0.0;
-        for (int p = c->j_ptr[r]; p < c->j_ptr[r + 1]; p++) {
-            const int a = c->j_col[p];
-            s += jr[a] * (a == nd ? 1.0 : c->kw[a]);
-        }
+        double s = jr[nd];
+        for (int a = c->j_lo[r]; a < c->j_hi[r]; a++) s += jr[a] * c->kw[a];
         c->w[r] = s;
     }
     for (int i = 0; i < nk; i++) c->w[nx + i] = c->kw[i];

@@ -22,7 +22,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cvxpy as cp
 import daqp
@@ -53,15 +53,25 @@ class CondensedSolution:
     """One DAQP solve mapped back to the CVXPY variables.
 
     flag: DAQP's exit flag (1: optimal); solve_ms: wall time of the ``daqp.solve`` calls
-    [ms]; values: variable id -> value (CVXPY's shape), None unless ``flag == 1``; cost: the
-    problem's objective value at that point; finite: all values and the cost are finite.
+    [ms]; w: the solution ``(x, k)`` (states, then the kept variables; each variable's
+    entries column-major, see ``CondensedQP.slice_of``), None unless ``flag == 1``; cost:
+    the problem's objective value at that point; finite: all of ``w`` and the cost are
+    finite; layout: variable id, shape and slice of ``w`` per variable.
     """
 
     flag: int
     solve_ms: float
-    values: dict[int, np.ndarray] | None = None
+    w: np.ndarray | None = None
     cost: float | None = None
     finite: bool = False
+    layout: list[tuple[int, tuple[int, ...], slice]] = field(default_factory=list)
+
+    @property
+    def values(self) -> dict[int, np.ndarray] | None:
+        """Variable id -> value (CVXPY's shape), None unless ``flag == 1``."""
+        if self.w is None:
+            return None
+        return {vid: self.w[s].reshape(shape, order="F") for vid, shape, s in self.layout}
 
 
 class CondensedQP:
@@ -82,10 +92,19 @@ class CondensedQP:
         quadratic cost (inputs), then those with a linear cost only (slacks). Every other
         variable must be fixed by parameter-independent equalities.
 
+    Attributes
+    ----------
+    views : list of numpy.ndarray
+        One writable view per parameter (its shape, in the order of ``parameters``) into the
+        parameter vector the kernel reads: :meth:`solve_written` solves for the values
+        written there.
+
     Raises
     ------
     ValueError
         The compiled problem does not have that structure (a programming error).
+    plant_fmu.build.BuildError
+        The kernel could not be compiled (:func:`controller.kernel.load_kernel`).
     """
 
     def __init__(self, problem: cp.Problem, parameters: list[cp.Parameter],
@@ -107,10 +126,10 @@ class CondensedQP:
         # theta, 1 appended; each parameter's value is written into its view (column-major)
         self._theta = np.zeros(nth)
         self._theta[-1] = 1.0
-        self._views = [np.empty(0)] * len(slots)
+        self.views = [np.empty(0)] * len(slots)
         for i, start in zip(order, starts[:-1], strict=True):
             p = slots[i][1]
-            self._views[i] = self._theta[start:start + p.size].reshape(p.shape, order="F")
+            self.views[i] = self._theta[start:start + p.size].reshape(p.shape, order="F")
 
         def cols(var: cp.Variable) -> np.ndarray:
             start = prog.var_id_to_col[var.id]
@@ -215,7 +234,7 @@ class CondensedQP:
         map_g = scale[:, None] * b_map(state_rows)
         # J2 = [[Gamma, g], [E, 0], [0, k_lin], [0, 1]]: (w; 1) = J2 (k_d; 1) with the slacks
         # fixed at k_lin; its pattern (Gamma's from the system's, row after row) bounds the
-        # kernel's loops
+        # kernel's loops: per row, the span of its input columns (Gamma's rows: u_0..u_{j-1})
         j2_pattern = np.zeros((nw + 1, nd + 1), dtype=bool)
         j2_pattern[:nx, nd] = True
         for i in range(nx):
@@ -276,8 +295,11 @@ class CondensedQP:
         point("s_tix", tix[sr, sc].astype(np.int32))
         point("s_base", system[sr, sc].copy())
         point("s_coef", coef[sr, sc].copy())
-        point("j_ptr", np.concatenate([[0], np.cumsum(j2_pattern.sum(axis=1))]).astype(np.int32))
-        point("j_col", np.nonzero(j2_pattern)[1].astype(np.int32))
+        inputs = j2_pattern[:, :nd]
+        j_lo = np.where(inputs.any(axis=1), inputs.argmax(axis=1), 0)
+        point("j_lo", j_lo.astype(np.int32))
+        point("j_hi", np.where(inputs.any(axis=1), nd - inputs[:, ::-1].argmax(axis=1),
+                               0).astype(np.int32))
         point("cq_i", cq_i.astype(np.int32))
         point("cq_j", cq_j.astype(np.int32))
         point("cq_v", cost_quad[cq_i, cq_j].copy())
@@ -286,7 +308,6 @@ class CondensedQP:
         point("g_rhs", np.zeros(nx))
         self._qw = point("qw", np.zeros(nw))
         self._j2 = point("j2", j2)
-        point("v", np.zeros((nw, nd + 1)))
         # DAQP's data of the fixed-slack QP and of the whole QP (simple bounds first), its
         # solutions, the result
         self._hq = point("hq", np.zeros((nd, nd)))
@@ -312,7 +333,7 @@ class CondensedQP:
             functools.partial(getattr(self._lib, name), address) for name in FUNCTIONS)
 
         # the maps must reproduce CVXPY's own data at the current values (at a random w)
-        for view, p in zip(self._views, parameters, strict=True):
+        for view, p in zip(self.views, parameters, strict=True):
             view[...] = p.value
         th = self._theta
         P_ref, q_ref, d_ref, A_ref, b_ref = prog.apply_parameters(quad_obj=True)
@@ -368,11 +389,11 @@ class CondensedQP:
         prog, parameters, J, Jt, state_rows, general_rows, upper_map, lower_map = (
             self._reference)
         nx, nd, nk = self._n
-        for view, value in zip(self._views, values, strict=True):
+        for view, value in zip(self.views, values, strict=True):
             view[...] = value
         th = self._theta
         P, q, d, A, b = prog.apply_parameters(
-            {p.id: np.array(view) for p, view in zip(parameters, self._views, strict=True)},
+            {p.id: np.array(view) for p, view in zip(parameters, self.views, strict=True)},
             quad_obj=True)
         P = P.toarray()
         P = np.triu(P) + np.triu(P, 1).T  # CVXPY may store the upper triangle only
@@ -412,17 +433,13 @@ class CondensedQP:
                                rel(self._buw[:nk], upper.min(0)), rel(self._blw[:nk], lower.max(0)))
         return errors
 
-    def solve(self, values: list[np.ndarray], **settings: float) -> CondensedSolution:
-        """Solve for the given parameter values, without touching the CVXPY parameters.
+    def slice_of(self, var: cp.Variable) -> slice:
+        """Where ``var`` (the states or a kept variable) is in a solution's ``w``, its entries
+        column-major (so a 2-D variable read row-major from there is its transpose)."""
+        return next(s for vid, _, s in self._layout if vid == var.id)
 
-        The slacks (linear cost) make the Hessian singular, which DAQP handles by proximal
-        iterations that stop short of the exact optimum (by ~1e-6). So first the QP with
-        them fixed at their lower bounds (slack 0) is solved, strictly convex, to DAQP's
-        exact active-set optimum; it is the optimum of the whole QP when the reduced costs
-        of the fixed variables, ``fc + Ac' lambda`` (their Hessian rows are zero), are >= 0
-        (KKT with the bounds' multipliers; for the soft bounds of eq. 18: the exact L1
-        penalty exceeds the multipliers). Otherwise the whole QP is solved (proximal). The
-        arithmetic around ``daqp.solve`` is the kernel's (``controller/condense.c``).
+    def solve(self, values: list[np.ndarray], **settings: float) -> CondensedSolution:
+        """Write the parameter values into :attr:`views`, then :meth:`solve_written`.
 
         Parameters
         ----------
@@ -435,10 +452,35 @@ class CondensedQP:
         Returns
         -------
         CondensedSolution
-            With the variables' values and the cost when DAQP reports optimal (flag 1).
+            As :meth:`solve_written`.
         """
-        for view, value in zip(self._views, values, strict=True):
+        for view, value in zip(self.views, values, strict=True):
             view[...] = value
+        return self.solve_written(**settings)
+
+    def solve_written(self, **settings: float) -> CondensedSolution:
+        """Solve for the parameter values in :attr:`views`, without touching the CVXPY
+        parameters.
+
+        The slacks (linear cost) make the Hessian singular, which DAQP handles by proximal
+        iterations that stop short of the exact optimum (by ~1e-6). So first the QP with
+        them fixed at their lower bounds (slack 0) is solved, strictly convex, to DAQP's
+        exact active-set optimum; it is the optimum of the whole QP when the reduced costs
+        of the fixed variables, ``fc + Ac' lambda`` (their Hessian rows are zero), are >= 0
+        (KKT with the bounds' multipliers; for the soft bounds of eq. 18: the exact L1
+        penalty exceeds the multipliers). Otherwise the whole QP is solved (proximal). The
+        arithmetic around ``daqp.solve`` is the kernel's (``controller/condense.c``).
+
+        Parameters
+        ----------
+        **settings : float
+            DAQP settings (``primal_tol``, ``iter_limit``, ...).
+
+        Returns
+        -------
+        CondensedSolution
+            With the solution and the cost when DAQP reports optimal (flag 1).
+        """
         self._condense()
         elapsed = 0.0
         if self._fixed_slacks:
@@ -465,7 +507,6 @@ class CondensedQP:
         """The kernel's result ``w`` as the variables' values, with the cost."""
         if flag != 1:
             return CondensedSolution(flag=flag, solve_ms=seconds * 1e3)
-        w = self._w.copy()
-        values = {vid: w[s].reshape(shape, order="F") for vid, shape, s in self._layout}
-        return CondensedSolution(flag=1, solve_ms=seconds * 1e3, values=values,
-                                 cost=float(self._out[0]), finite=bool(self._out[1]))
+        return CondensedSolution(flag=1, solve_ms=seconds * 1e3, w=self._w.copy(),
+                                 cost=float(self._out[0]), finite=bool(self._out[1]),
+                                 layout=self._layout)

@@ -20,7 +20,7 @@ from plant_fmu.files import write_atomic
 __all__ = ["Kernel", "load_kernel"]
 
 SOURCE = Path(__file__).resolve().parent / "condense.c"
-CFLAGS = ("-std=c99", "-O2", "-shared", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra",
+CFLAGS = ("-std=c99", "-O3", "-shared", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra",
           "-Werror")
 FUNCTIONS = ("mwmr_condense", "mwmr_accept", "mwmr_whole", "mwmr_whole_back")
 
@@ -29,12 +29,12 @@ _PTR = ctypes.c_void_p
 _FIELDS = [(n, _INT) for n in ("nth", "nx", "nd", "nk", "ngen", "nup", "nlow")]
 _FIELDS += [(n, _PTR) for n in (
     "b_ptr", "b_col", "b_val", "g_ptr", "g_col", "g_val", "q_ptr", "q_col", "q_val",
-    "s_ptr", "s_col", "s_tix", "s_base", "s_coef", "j_ptr", "j_col",
+    "s_ptr", "s_col", "s_tix", "s_base", "s_coef", "j_lo", "j_hi",
     "p_ptr", "p_col", "p_val", "c_ptr", "c_col", "c_val")]
 _FIELDS += [("ncq", _INT)] + [(n, _PTR) for n in ("cq_i", "cq_j", "cq_v")]
 _FIELDS += [("reduced_tol", ctypes.c_double)]
 _FIELDS += [(n, _PTR) for n in (
-    "theta", "b", "g_rhs", "qw", "j2", "v", "hq", "fq", "aq", "bu", "bl", "k", "lam",
+    "theta", "b", "g_rhs", "qw", "j2", "hq", "fq", "aq", "bu", "bl", "k", "lam",
     "hc", "fc", "ac", "buw", "blw", "kw", "reduced", "w", "out")]
 
 

@@ -171,6 +171,8 @@ class MPC:
         #: the compiled QP condensed for DAQP, with ``solver = "DAQP"`` (else None)
         self.condensed = (CondensedQP(self.problem, self._params, self._X, [self._U, self._S])
                           if s.solver == FAST_SOLVER else None)
+        if self.condensed is not None:
+            self._fast_slices = [self.condensed.slice_of(v) for v in (self._U, self._X, self._S)]
 
     @property
     def horizon(self) -> int:
@@ -208,21 +210,24 @@ class MPC:
         f_hat: np.ndarray | None,
     ) -> str | None:
         """The reason why the inputs are unusable (non-finite), or None; a wrong shape is a
-        programming error and raises ``ValueError``. One sum per input when all are finite
-        (a sum is finite unless an entry is not, or it overflows: then each is checked)."""
+        programming error and raises ``ValueError``. One sum of squares per input when all
+        are finite (finite unless an entry is not, or it overflows: then each is checked)."""
         n = self.settings.horizon
-        inputs = (("x0", x0, (N_X,)), ("reference", reference, (n, N_X)),
-                  ("u_prev", u_prev, (N_U,)), ("f_hat", f_hat, (3,)))
-        total = 0.0
-        for name, value, shape in inputs:
-            if value is None:
-                continue
-            if value.shape != shape:
-                raise ValueError(f"MPC.solve: {name} has shape {value.shape}, expected {shape}")
-            total += value.sum()
+        if (x0.shape != (N_X,) or reference.shape != (n, N_X) or u_prev.shape != (N_U,)
+                or (f_hat is not None and f_hat.shape != (3,))):
+            for name, value, shape in (("x0", x0, (N_X,)), ("reference", reference, (n, N_X)),
+                                       ("u_prev", u_prev, (N_U,)), ("f_hat", f_hat, (3,))):
+                if value is not None and value.shape != shape:
+                    raise ValueError(f"MPC.solve: {name} has shape {value.shape}, "
+                                     f"expected {shape}")
+        inputs = (("x0", x0), ("reference", reference), ("u_prev", u_prev), ("f_hat", f_hat))
+        # a sum of squares is finite unless an entry is not, or it overflows
+        total = np.vdot(x0, x0) + np.vdot(reference, reference) + np.vdot(u_prev, u_prev)
+        if f_hat is not None:
+            total += np.vdot(f_hat, f_hat)
         if math.isfinite(total):
             return None
-        for name, value, _ in inputs:
+        for name, value in inputs:
             if value is not None and not np.isfinite(value).all():
                 return f"invalid input: {name} has non-finite entries"
         return None
@@ -278,13 +283,14 @@ class MPC:
             return self._fail(reason)
 
         s = self.settings
-        G, H = self._model(float(x0[2]), float(x0[5]))
-        d = disturbance_offset(float(x0[2]), f, self.step)
+        phi = float(x0[2])
+        G, H = self._model(phi, float(x0[5]))
+        d = disturbance_offset(phi, f, self.step)
+        if self.condensed is not None:
+            return self._solve_condensed(x0, reference, u_prev, G, H, d)
         # the parameters' values, d broadcast over the horizon
         values = [G, H, x0, self.tracked_reference(reference, d).T, u_prev[:, None],
                   d[:, None]]
-        if self.condensed is not None:
-            return self._solve_condensed(values, G, H, d)
         for parameter, value in zip(self._params, values, strict=True):
             parameter.value = np.broadcast_to(value, parameter.shape)
 
@@ -315,23 +321,35 @@ class MPC:
             G=G, H=H, d=d,
         )
 
-    def _solve_condensed(self, values: list[np.ndarray], G: np.ndarray, H: np.ndarray,
-                         d: np.ndarray) -> MPCSolution:
-        """The same QP through :class:`controller.condensed.CondensedQP` and DAQP."""
+    def _solve_condensed(self, x0: np.ndarray, reference: np.ndarray, u_prev: np.ndarray,
+                         G: np.ndarray, H: np.ndarray, d: np.ndarray) -> MPCSolution:
+        """The same QP through :class:`controller.condensed.CondensedQP` and DAQP: the
+        parameters' values written into its views (in the order of ``self._params``)."""
         assert self.condensed is not None
-        out = self.condensed.solve(values, primal_tol=DAQP_PRIMAL_TOL)
-        if out.values is None:
+        g_view, h_view, x_view, ref_view, u_view, d_view = self.condensed.views
+        g_view[...] = G
+        h_view[...] = H
+        x_view[...] = x0
+        self.tracked_reference(reference, d, out=ref_view.T)
+        u_view[:, 0] = u_prev
+        d_view[...] = d[:, None]  # d over the horizon
+        out = self.condensed.solve_written(primal_tol=DAQP_PRIMAL_TOL)
+        if out.w is None:
             reason = DAQP_EXIT_FLAGS.get(out.flag, "unknown")
             return self._fail(f"solver status: DAQP exit flag {out.flag} ({reason})",
                               out.solve_ms)
         if not out.finite:
             return self._fail("non-finite solution (DAQP exit flag 1)", out.solve_ms)
-        u, x_pred, slack = (out.values[v.id] for v in (self._U, self._X, self._S))
-        return MPCSolution(ok=True, status=cp.OPTIMAL, solve_ms=out.solve_ms, u=u.T,
-                           x_pred=x_pred.T, cost=out.cost,
-                           max_slack=max(float(slack.max()), 0.0), G=G, H=H, d=d)
+        # the variables are stored column-major: read row-major they are their transposes
+        n = self.settings.horizon
+        w, (su, sx, ss) = out.w, self._fast_slices
+        return MPCSolution(ok=True, status=cp.OPTIMAL, solve_ms=out.solve_ms,
+                           u=w[su].reshape(n, N_U), x_pred=w[sx].reshape(n + 1, N_X),
+                           cost=out.cost, max_slack=max(float(w[ss].max()), 0.0),
+                           G=G, H=H, d=d)
 
-    def tracked_reference(self, reference: np.ndarray, d: np.ndarray) -> np.ndarray:
+    def tracked_reference(self, reference: np.ndarray, d: np.ndarray,
+                          out: np.ndarray | None = None) -> np.ndarray:
         """The reference the QP tracks: with ``shift_velocity_reference``, the wheel-driven
         velocity that produces the reference pose rate, ``v_ref - R(phi0) f_hat``.
 
@@ -341,13 +359,19 @@ class MPC:
             (N, 6) reference states ``r(t_k + j)``.
         d : numpy.ndarray
             (6,) disturbance offset of the solve (:func:`controller.model.disturbance_offset`).
+        out : numpy.ndarray, optional
+            (N, 6) array to write into (e.g. a view of the condensed QP's parameters).
 
         Returns
         -------
         numpy.ndarray
-            (N, 6), a new array.
+            (N, 6): ``out``, or a new array.
         """
-        ref = np.array(reference, dtype=float)
+        if out is None:
+            ref = np.array(reference, dtype=float)
+        else:
+            ref = out
+            ref[...] = reference
         if self.settings.shift_velocity_reference:
             ref[:, 3:6] -= d[0:3] / self.step
         return ref
