@@ -78,28 +78,31 @@ def closed_loop(params: RobotParams, settings: MPCSettings, solves: int,
 
 
 def breakdown(mpc: MPC, inputs: list[tuple]) -> None:
-    """Median wall time per part of ``MPC.solve`` on the fast path, re-solving ``inputs``."""
+    """Median wall time per part of ``MPC.solve`` on the fast path, re-solving ``inputs``
+    back to back (warm caches): the parameters (inputs copied, the model, the kernel's
+    parameter writing), the condensed QP (kernel condensing, ``daqp.solve``, mapping back)
+    and the rest (checks, ``MPCSolution``)."""
     assert mpc.condensed is not None
-    parts: dict[str, list[float]] = {"MPC.solve": [], "model": [], "condensed": [], "daqp": []}
+    parts: dict[str, list[float]] = {"MPC.solve": [], "parameters": [], "condensed": [],
+                                     "daqp": []}
     for x0, reference, u_prev in inputs:
         t0 = time.perf_counter()
         mpc.solve(x0, reference, u_prev)
         t1 = time.perf_counter()
-        G, H = mpc._model(float(x0[2]), float(x0[5]))
+        mpc._fast.write(x0, reference, u_prev, None)
         t2 = time.perf_counter()
-        d = np.zeros(6)
-        values = [G, H, x0, mpc.tracked_reference(reference, d).T, u_prev[:, None], d[:, None]]
+        out = mpc.condensed.solve_written(primal_tol=DAQP_PRIMAL_TOL)
         t3 = time.perf_counter()
-        out = mpc.condensed.solve(values, primal_tol=DAQP_PRIMAL_TOL)
-        t4 = time.perf_counter()
-        for key, value in (("MPC.solve", t1 - t0), ("model", t2 - t1), ("condensed", t4 - t3),
-                           ("daqp", out.solve_ms * 1e-3)):
+        for key, value in (("MPC.solve", t1 - t0), ("parameters", t2 - t1),
+                           ("condensed", t3 - t2), ("daqp", out.solve_ms * 1e-3)):
             parts[key].append(value * 1e6)
     med = {key: float(np.median(v)) for key, v in parts.items()}
-    print(f"  split (us, medians): model {med['model']:.1f}, condensing + mapping back "
-          f"{med['condensed'] - med['daqp']:.1f}, daqp.solve {med['daqp']:.1f}, rest "
-          f"{med['MPC.solve'] - med['model'] - med['condensed']:.1f} "
-          f"(MPC.solve {med['MPC.solve']:.1f})")
+    where = ("closed form in the kernel" if mpc.settings.discretization == "zoh-closed"
+             else "DiscreteModel in Python")
+    print(f"  split (us, medians, warm): parameters {med['parameters']:.1f} (model: {where}), "
+          f"condensing + mapping back {med['condensed'] - med['daqp']:.1f}, daqp.solve "
+          f"{med['daqp']:.1f}, rest {med['MPC.solve'] - med['parameters'] - med['condensed']:.1f}"
+          f" (MPC.solve {med['MPC.solve']:.1f})")
 
 
 def stats(ms: np.ndarray) -> str:

@@ -14,6 +14,8 @@
  *       are >= 0, w = J2 (k_d; 1) and the cost;
  *   mwmr_whole, mwmr_whole_back: the whole QP (slacks free) and its solution mapped back.
  *
+ * Each returns 0 (mwmr_accept: 1 when accepted).
+ *
  * No allocation, no library calls: plain loops over the nonzeros.
  */
 #include <math.h>
@@ -119,19 +121,21 @@ EXPORT int mwmr_condense(const Kernel *c) {
     double vr[m];
     for (int r = 0; r < nw; r++) {
         if (c->p_ptr[r] == c->p_ptr[r + 1] && c->qw[r] == 0.0) continue;
+        int high = 0; /* vr[high..nd) is zero */
         for (int a = 0; a < m; a++) vr[a] = 0.0;
         for (int e = c->p_ptr[r]; e < c->p_ptr[r + 1]; e++) {
             const int s = c->p_col[e];
             const double pv = c->p_val[e], *js = j2 + s * m;
             for (int a = c->j_lo[s]; a < c->j_hi[s]; a++) vr[a] += pv * js[a];
             vr[nd] += pv * js[nd];
+            if (c->j_hi[s] > high) high = c->j_hi[s];
         }
         vr[nd] += c->qw[r];
         const double *jr = j2 + r * m;
         for (int a = c->j_lo[r]; a < c->j_hi[r]; a++) {
             const double ja = jr[a];
             double *ha = c->hq + a * nd;
-            for (int b = a; b < nd; b++) ha[b] += ja * vr[b];
+            for (int b = a; b < high; b++) ha[b] += ja * vr[b];
             c->fq[a] += ja * vr[nd];
         }
     }
@@ -202,7 +206,7 @@ EXPORT int mwmr_accept(const Kernel *c) {
     return 1;
 }
 
-EXPORT void mwmr_whole(const Kernel *c) {
+EXPORT int mwmr_whole(const Kernel *c) {
     const int nx = c->nx, nd = c->nd, nk = c->nk, m = nd + 1;
     for (int a = 0; a < nk; a++) {
         for (int b = 0; b < nk; b++) c->hc[a * nk + b] = a < nd && b < nd ? c->hq[a * nd + b] : 0.0;
@@ -224,9 +228,10 @@ EXPORT void mwmr_whole(const Kernel *c) {
         }
         c->buw[nk + g] = rhs[g] - offset;
     }
+    return 0;
 }
 
-EXPORT void mwmr_whole_back(const Kernel *c) {
+EXPORT int mwmr_whole_back(const Kernel *c) {
     const int nx = c->nx, nd = c->nd, nk = c->nk, m = nd + 1;
     for (int r = 0; r < nx; r++) {
         const double *jr = c->j2 + r * m;
@@ -236,4 +241,5 @@ EXPORT void mwmr_whole_back(const Kernel *c) {
     }
     for (int i = 0; i < nk; i++) c->w[nx + i] = c->kw[i];
     finish(c);
+    return 0;
 }

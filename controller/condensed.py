@@ -29,7 +29,7 @@ import daqp
 import numpy as np
 import scipy.sparse as sp
 
-from controller.kernel import FUNCTIONS, Kernel, load_kernel
+from controller.kernel import Kernel, load_kernel
 
 DAQP_INF = 1e30
 """DAQP's infinite bound."""
@@ -94,10 +94,12 @@ class CondensedQP:
 
     Attributes
     ----------
+    theta : numpy.ndarray
+        The parameter vector the kernel reads (CVXPY's layout, each parameter column-major,
+        a trailing 1).
     views : list of numpy.ndarray
-        One writable view per parameter (its shape, in the order of ``parameters``) into the
-        parameter vector the kernel reads: :meth:`solve_written` solves for the values
-        written there.
+        One writable view per parameter (its shape, in the order of ``parameters``) into
+        ``theta``: :meth:`solve_written` solves for the values written there.
 
     Raises
     ------
@@ -124,12 +126,12 @@ class CondensedQP:
                 or [slots[i][0] for i in order] != list(starts[:-1])):
             raise ValueError("CondensedQP: parameters must be all of the problem's")
         # theta, 1 appended; each parameter's value is written into its view (column-major)
-        self._theta = np.zeros(nth)
-        self._theta[-1] = 1.0
+        self.theta = np.zeros(nth)
+        self.theta[-1] = 1.0
         self.views = [np.empty(0)] * len(slots)
         for i, start in zip(order, starts[:-1], strict=True):
             p = slots[i][1]
-            self.views[i] = self._theta[start:start + p.size].reshape(p.shape, order="F")
+            self.views[i] = self.theta[start:start + p.size].reshape(p.shape, order="F")
 
         def cols(var: cp.Variable) -> np.ndarray:
             start = prog.var_id_to_col[var.id]
@@ -303,7 +305,7 @@ class CondensedQP:
         point("cq_i", cq_i.astype(np.int32))
         point("cq_j", cq_j.astype(np.int32))
         point("cq_v", cost_quad[cq_i, cq_j].copy())
-        self._theta = point("theta", self._theta)
+        self.theta = point("theta", self.theta)
         self._b = point("b", np.zeros(map_b.shape[0]))
         point("g_rhs", np.zeros(nx))
         self._qw = point("qw", np.zeros(nw))
@@ -330,12 +332,13 @@ class CondensedQP:
         self._lib = load_kernel()
         address = ctypes.addressof(kern)
         self._condense, self._accept, self._whole, self._whole_back = (
-            functools.partial(getattr(self._lib, name), address) for name in FUNCTIONS)
+            functools.partial(getattr(self._lib, name), address)
+            for name in ("mwmr_condense", "mwmr_accept", "mwmr_whole", "mwmr_whole_back"))
 
         # the maps must reproduce CVXPY's own data at the current values (at a random w)
         for view, p in zip(self.views, parameters, strict=True):
             view[...] = p.value
-        th = self._theta
+        th = self.theta
         P_ref, q_ref, d_ref, A_ref, b_ref = prog.apply_parameters(quad_obj=True)
         w = np.random.default_rng(0).standard_normal(nw)
         z = J @ w + Jt @ th
@@ -391,7 +394,7 @@ class CondensedQP:
         nx, nd, nk = self._n
         for view, value in zip(self.views, values, strict=True):
             view[...] = value
-        th = self._theta
+        th = self.theta
         P, q, d, A, b = prog.apply_parameters(
             {p.id: np.array(view) for p, view in zip(parameters, self.views, strict=True)},
             quad_obj=True)

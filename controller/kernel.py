@@ -1,10 +1,13 @@
-"""Build and load the condensing kernel ``controller/condense.c`` (docs/design.md §4.2a).
+"""Build and load the MPC's C kernel (docs/design.md §4.2a): ``controller/condense.c`` (the
+condensed QP's per-solve arithmetic) and ``controller/parameters.c`` (the MPC's parameter
+values from its inputs), one shared library.
 
 Compiled like the plant FMU (:mod:`plant_fmu.build`): with the system C compiler (``$CC``,
 else cc, gcc or clang), cached under ``$MWMR_CACHE`` in a file named by a hash of the source,
 the compiler flags and this file, written atomically (concurrent builds are safe). A cached
 library needs no compiler. Loaded with ctypes; its functions take one argument, the address
-of the :class:`Kernel` struct that :class:`controller.condensed.CondensedQP` fills once.
+of a struct filled once: :class:`Kernel` (by :class:`controller.condensed.CondensedQP`) or
+:class:`Parameters` (by :class:`controller.mpc.MPC`).
 """
 
 from __future__ import annotations
@@ -17,12 +20,14 @@ from pathlib import Path
 from plant_fmu.build import BuildError, _find_compiler, cache_dir, fmi_platform
 from plant_fmu.files import write_atomic
 
-__all__ = ["Kernel", "load_kernel"]
+__all__ = ["Kernel", "Parameters", "load_kernel"]
 
-SOURCE = Path(__file__).resolve().parent / "condense.c"
-CFLAGS = ("-std=c99", "-O3", "-shared", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra",
+SOURCES = tuple(Path(__file__).resolve().parent / name
+                for name in ("condense.c", "parameters.c"))
+CFLAGS = ("-std=c11", "-O3", "-shared", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra",
           "-Werror")
-FUNCTIONS = ("mwmr_condense", "mwmr_accept", "mwmr_whole", "mwmr_whole_back")
+FUNCTIONS = ("mwmr_condense", "mwmr_accept", "mwmr_whole", "mwmr_whole_back",
+             "mwmr_parameters")
 
 _INT = ctypes.c_int
 _PTR = ctypes.c_void_p
@@ -45,27 +50,40 @@ class Kernel(ctypes.Structure):
     _fields_ = _FIELDS
 
 
+class Parameters(ctypes.Structure):
+    """The C struct ``Parameters`` of ``parameters.c``, field for field (flags, the closed
+    form's constants, the inputs' and outputs' addresses, theta and the parameters' offsets
+    in it); see there what each is."""
+
+    _fields_ = [(n, _INT) for n in ("horizon", "closed_form", "shift", "has_f")]
+    _fields_ += [(n, ctypes.c_double) for n in ("T", "v_xy", "gyro")]
+    _fields_ += [(n, _PTR) for n in ("g0", "h0", "z0", "x0", "reference", "u_prev", "f_hat",
+                                     "G", "H", "d", "theta")]
+    _fields_ += [(n, _INT) for n in ("off_g", "off_h", "off_x0", "off_ref", "off_u", "off_d")]
+
+
 def _library_path() -> Path:
     h = hashlib.sha256()
     h.update(f"flags={' '.join(CFLAGS)};".encode())
     h.update(Path(__file__).read_bytes())
-    h.update(SOURCE.read_bytes())
+    for source in SOURCES:
+        h.update(source.read_bytes())
     _, ext = fmi_platform()
     return cache_dir() / f"condense-{h.hexdigest()[:20]}{ext}"
 
 
 def _compile(out: Path) -> None:
     compiler = _find_compiler()
-    cmd = [*compiler, *CFLAGS, str(SOURCE), "-o", str(out), "-lm"]
+    cmd = [*compiler, *CFLAGS, *map(str, SOURCES), "-o", str(out), "-lm"]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     except OSError as exc:
-        raise BuildError(f"could not run the C compiler {compiler[0]} for the MPC kernel "
-                         f"{SOURCE.name}: {exc}") from exc
-    if proc.returncode != 0 or not out.is_file():
+        raise BuildError(f"could not run the C compiler {compiler[0]} for the MPC kernel: "
+                         f"{exc}") from exc
+    if proc.returncode != 0:
         first = (proc.stderr.strip().splitlines() or [""])[0]
-        raise BuildError(f"compiling the MPC kernel {SOURCE.name} failed (exit "
-                         f"{proc.returncode}): {first}")
+        raise BuildError(f"compiling the MPC kernel failed (exit {proc.returncode}, "
+                         f"{' '.join(cmd)}): {first}")
 
 
 def load_kernel() -> ctypes.CDLL:

@@ -218,6 +218,21 @@ class DiscreteModel:
         self._h0 = np.zeros((N_X, N_U))
         self._h0[2], self._h0[5] = p23 * b0[2], p13 * b0[2]
 
+    def closed_form_constants(self) -> tuple[float, float, np.ndarray, np.ndarray, np.ndarray]:
+        """The constants of ``"zoh-closed"`` (above), for its compiled copy
+        (``controller/parameters.c``, tested against :meth:`__call__`).
+
+        Returns
+        -------
+        v_xy, c : float
+            ``V_xx`` (the planar viscous rate) and the gyroscopic coefficient.
+        G0, H0 : numpy.ndarray
+            (6, 6) and (6, 4): G and H with the yaw channel set, the planar entries not.
+        z0 : numpy.ndarray
+            (4,) complex, ``B0_x + i B0_y`` per wheel.
+        """
+        return self._v_xy, self._c, self._g0, self._h0, self._z0
+
     def linearized(self, phi: float, vphi: float) -> tuple[np.ndarray, np.ndarray]:
         """``(A, B)`` of :func:`linearize` at heading ``phi`` and yaw rate ``vphi``."""
         A = np.zeros((N_X, N_X))

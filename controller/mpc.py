@@ -33,6 +33,8 @@ Choices the paper leaves open (docs/design.md §4.2 and §7):
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -41,6 +43,7 @@ import cvxpy as cp
 import numpy as np
 
 from controller.condensed import DAQP_EXIT_FLAGS, CondensedQP
+from controller.kernel import Parameters, load_kernel
 from controller.model import N_U, N_X, DiscreteModel, disturbance_offset
 from controller.settings import FAST_SOLVER, MPCSettings
 from plant_fmu.reference import RobotParams
@@ -80,6 +83,89 @@ class MPCSolution:
     G: np.ndarray | None = None
     H: np.ndarray | None = None
     d: np.ndarray | None = None
+
+
+class FastParameters:
+    """The MPC's parameter values from its inputs, written into a condensed QP's parameter
+    vector by the kernel (``controller/parameters.c``, docs/design.md §4.2a): the inputs are
+    copied into buffers, the kernel checks them (all finite), evaluates the model (the
+    closed-form ZOH there, else ``G``, ``H`` given by :class:`DiscreteModel`), the
+    disturbance offset and the reference shift, and writes every parameter into ``theta``.
+
+    Parameters
+    ----------
+    condensed : CondensedQP
+        The QP; its parameters in the order ``G, H, x0, reference, u_prev, d``.
+    model : DiscreteModel
+        The prediction model of the MPC.
+    settings : MPCSettings
+        Horizon and ``shift_velocity_reference``.
+
+    Attributes
+    ----------
+    G, H, d : numpy.ndarray
+        (6, 6), (6, 4), (6,): the model and the disturbance offset of the last
+        :meth:`write` (buffers, overwritten by the next).
+    """
+
+    def __init__(self, condensed: CondensedQP, model: DiscreteModel,
+                 settings: MPCSettings) -> None:
+        self._args = (condensed, model, settings)
+        n = settings.horizon
+        self._model = model
+        self._closed = model.method == "zoh-closed"
+        v_xy, gyro, g0, h0, z0 = model.closed_form_constants()
+        self._x0, self._reference = np.zeros(N_X), np.zeros((n, N_X))
+        self._u_prev, self._f_hat = np.zeros(N_U), np.zeros(3)
+        self.G, self.H, self.d = np.zeros((N_X, N_X)), np.zeros((N_X, N_U)), np.zeros(N_X)
+        self._keep = (np.ascontiguousarray(g0), np.ascontiguousarray(h0),
+                      np.ascontiguousarray(z0).view(float), condensed.theta)
+        theta = condensed.theta.ctypes.data
+        offsets = []
+        for view in condensed.views:
+            if not (view.flags.f_contiguous and view.base is not None):
+                raise ValueError("FastParameters: the parameters must be column-major views")
+            offsets.append((view.ctypes.data - theta) // view.itemsize)
+        self._struct = Parameters(
+            horizon=n, closed_form=int(self._closed), shift=int(settings.shift_velocity_reference),
+            has_f=0, T=model.T, v_xy=v_xy, gyro=gyro,
+            **{name: a.ctypes.data for name, a in zip(("g0", "h0", "z0", "theta"), self._keep,
+                                                      strict=True)},
+            **{name: a.ctypes.data for name, a in (
+                ("x0", self._x0), ("reference", self._reference), ("u_prev", self._u_prev),
+                ("f_hat", self._f_hat), ("G", self.G), ("H", self.H), ("d", self.d))},
+            **dict(zip(("off_g", "off_h", "off_x0", "off_ref", "off_u", "off_d"), offsets,
+                       strict=True)))
+        self._write = functools.partial(load_kernel().mwmr_parameters,
+                                        ctypes.addressof(self._struct))
+
+    def __reduce__(self) -> tuple:
+        """Pickled as its construction (the kernel's struct holds addresses)."""
+        return (FastParameters, self._args)
+
+    def write(self, x0: np.ndarray, reference: np.ndarray, u_prev: np.ndarray,
+              f_hat: np.ndarray | None) -> bool:
+        """Write the parameters of the QP at these inputs (shapes as :meth:`MPC.solve`).
+
+        Returns
+        -------
+        bool
+            False (nothing written) when an input has a non-finite entry.
+        """
+        np.copyto(self._x0, x0)
+        np.copyto(self._reference, reference)
+        np.copyto(self._u_prev, u_prev)
+        self._struct.has_f = f_hat is not None
+        if f_hat is not None:
+            np.copyto(self._f_hat, f_hat)
+        if not self._closed:
+            phi, vphi = float(x0[2]), float(x0[5])
+            if not (math.isfinite(phi) and math.isfinite(vphi)):
+                return False
+            G, H = self._model(phi, vphi)
+            np.copyto(self.G, G)
+            np.copyto(self.H, H)
+        return self._write() == 0
 
 
 class MPC:
@@ -172,6 +258,7 @@ class MPC:
         self.condensed = (CondensedQP(self.problem, self._params, self._X, [self._U, self._S])
                           if s.solver == FAST_SOLVER else None)
         if self.condensed is not None:
+            self._fast = FastParameters(self.condensed, self._model, s)
             self._fast_slices = [self.condensed.slice_of(v) for v in (self._U, self._X, self._S)]
 
     @property
@@ -202,6 +289,18 @@ class MPC:
     def _fail(status: str, solve_ms: float = 0.0) -> MPCSolution:
         return MPCSolution(ok=False, status=status, solve_ms=solve_ms, u=None, x_pred=None)
 
+    def _check_shapes(self, x0: np.ndarray, reference: np.ndarray, u_prev: np.ndarray,
+                      f_hat: np.ndarray | None) -> None:
+        """Raise ``ValueError`` (a programming error) for an input of the wrong shape."""
+        n = self.settings.horizon
+        if (x0.shape == (N_X,) and reference.shape == (n, N_X) and u_prev.shape == (N_U,)
+                and (f_hat is None or f_hat.shape == (3,))):
+            return
+        for name, value, shape in (("x0", x0, (N_X,)), ("reference", reference, (n, N_X)),
+                                   ("u_prev", u_prev, (N_U,)), ("f_hat", f_hat, (3,))):
+            if value is not None and value.shape != shape:
+                raise ValueError(f"MPC.solve: {name} has shape {value.shape}, expected {shape}")
+
     def _check_inputs(
         self,
         x0: np.ndarray,
@@ -212,22 +311,14 @@ class MPC:
         """The reason why the inputs are unusable (non-finite), or None; a wrong shape is a
         programming error and raises ``ValueError``. One sum of squares per input when all
         are finite (finite unless an entry is not, or it overflows: then each is checked)."""
-        n = self.settings.horizon
-        if (x0.shape != (N_X,) or reference.shape != (n, N_X) or u_prev.shape != (N_U,)
-                or (f_hat is not None and f_hat.shape != (3,))):
-            for name, value, shape in (("x0", x0, (N_X,)), ("reference", reference, (n, N_X)),
-                                       ("u_prev", u_prev, (N_U,)), ("f_hat", f_hat, (3,))):
-                if value is not None and value.shape != shape:
-                    raise ValueError(f"MPC.solve: {name} has shape {value.shape}, "
-                                     f"expected {shape}")
-        inputs = (("x0", x0), ("reference", reference), ("u_prev", u_prev), ("f_hat", f_hat))
-        # a sum of squares is finite unless an entry is not, or it overflows
+        self._check_shapes(x0, reference, u_prev, f_hat)
         total = np.vdot(x0, x0) + np.vdot(reference, reference) + np.vdot(u_prev, u_prev)
         if f_hat is not None:
             total += np.vdot(f_hat, f_hat)
         if math.isfinite(total):
             return None
-        for name, value in inputs:
+        for name, value in (("x0", x0), ("reference", reference), ("u_prev", u_prev),
+                            ("f_hat", f_hat)):
             if value is not None and not np.isfinite(value).all():
                 return f"invalid input: {name} has non-finite entries"
         return None
@@ -278,16 +369,15 @@ class MPC:
         reference = np.asarray(reference, dtype=float)
         u_prev = np.asarray(u_prev, dtype=float)
         f = None if f_hat is None else np.asarray(f_hat, dtype=float)
+        if self.condensed is not None:
+            return self._solve_condensed(x0, reference, u_prev, f)
         reason = self._check_inputs(x0, reference, u_prev, f)
         if reason is not None:
             return self._fail(reason)
 
         s = self.settings
-        phi = float(x0[2])
-        G, H = self._model(phi, float(x0[5]))
-        d = disturbance_offset(phi, f, self.step)
-        if self.condensed is not None:
-            return self._solve_condensed(x0, reference, u_prev, G, H, d)
+        G, H = self._model(float(x0[2]), float(x0[5]))
+        d = disturbance_offset(float(x0[2]), f, self.step)
         # the parameters' values, d broadcast over the horizon
         values = [G, H, x0, self.tracked_reference(reference, d).T, u_prev[:, None],
                   d[:, None]]
@@ -322,17 +412,15 @@ class MPC:
         )
 
     def _solve_condensed(self, x0: np.ndarray, reference: np.ndarray, u_prev: np.ndarray,
-                         G: np.ndarray, H: np.ndarray, d: np.ndarray) -> MPCSolution:
-        """The same QP through :class:`controller.condensed.CondensedQP` and DAQP: the
-        parameters' values written into its views (in the order of ``self._params``)."""
+                         f: np.ndarray | None) -> MPCSolution:
+        """The same QP through :class:`controller.condensed.CondensedQP` and DAQP, its
+        parameters written by :class:`FastParameters`."""
         assert self.condensed is not None
-        g_view, h_view, x_view, ref_view, u_view, d_view = self.condensed.views
-        g_view[...] = G
-        h_view[...] = H
-        x_view[...] = x0
-        self.tracked_reference(reference, d, out=ref_view.T)
-        u_view[:, 0] = u_prev
-        d_view[...] = d[:, None]  # d over the horizon
+        self._check_shapes(x0, reference, u_prev, f)
+        fast = self._fast
+        if not fast.write(x0, reference, u_prev, f):
+            return self._fail(self._check_inputs(x0, reference, u_prev, f)
+                              or "invalid input: non-finite entries")
         out = self.condensed.solve_written(primal_tol=DAQP_PRIMAL_TOL)
         if out.w is None:
             reason = DAQP_EXIT_FLAGS.get(out.flag, "unknown")
@@ -346,7 +434,7 @@ class MPC:
         return MPCSolution(ok=True, status=cp.OPTIMAL, solve_ms=out.solve_ms,
                            u=w[su].reshape(n, N_U), x_pred=w[sx].reshape(n + 1, N_X),
                            cost=out.cost, max_slack=max(float(w[ss].max()), 0.0),
-                           G=G, H=H, d=d)
+                           G=fast.G.copy(), H=fast.H.copy(), d=fast.d.copy())
 
     def tracked_reference(self, reference: np.ndarray, d: np.ndarray,
                           out: np.ndarray | None = None) -> np.ndarray:

@@ -20,10 +20,13 @@ import pandas as pd
 import pytest
 from threadpoolctl import threadpool_limits
 
+from controller.kernel import load_kernel
+from controller.model import disturbance_offset
 from controller.mpc import MPC
 from controller.names import PAPER_CONTROLLERS
 from controller.settings import MPCSettings
 from mwmr.master import run_scenario
+from plant_fmu.build import BuildError
 from plant_fmu.reference import RobotParams
 from scenarios.loader import load_scenario, scenario_path
 
@@ -276,3 +279,74 @@ def test_fast_path_equals_tight_reference(fast_runs, fmu_path, monkeypatch, name
     fast = fast_runs[0][name].iloc[:len(ref)]
     np.testing.assert_array_equal(fast.triggered.to_numpy(), ref.triggered.to_numpy())
     assert iae_difference(fast, ref) <= IAE_TOLERANCE  # measured 1e-13 (smo), 1e-8 (het)
+
+
+@pytest.mark.parametrize("settings", [
+    MPCSettings(solver="DAQP"),
+    MPCSettings(solver="DAQP", horizon=8, v_max=0.3, du_max=0.4, discretization="euler")])
+def test_kernel_condensing_matches_cvxpy_data(settings: MPCSettings) -> None:
+    # The C kernel's condensed QPs (slacks fixed, and whole) against CVXPY's own data
+    # (apply_parameters) at random parameter values (dense G, H; every entry moving): the
+    # dynamics at the mapped-back point, the cost, the Hessian and gradient, the general
+    # rows and the bounds, relative to their magnitudes.
+    qp = MPC(RobotParams(), settings).condensed
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        errors = qp.kernel_errors([rng.standard_normal(view.shape) for view in qp.views])
+        assert max(errors.values()) <= 1e-12, errors
+
+
+@pytest.mark.parametrize(("discretization", "step"), [
+    ("zoh-closed", 0.1), ("zoh-closed", 0.02), ("zoh", 0.1), ("euler", 0.1)])
+def test_kernel_parameters_match_the_python_equations(discretization: str, step: float) -> None:
+    # The parameter values the kernel writes (controller/parameters.c) against the Python
+    # equations: DiscreteModel (zoh-closed: the kernel's copy, to 1e-12, on both branches of
+    # phi1, phi2: |z| >= 0.1 at T = 0.1, the series at T = 0.02; zoh, euler: computed in
+    # Python, bit for bit), disturbance_offset and tracked_reference; a non-finite input
+    # writes nothing and is reported.
+    mpc = MPC(RobotParams(), MPCSettings(solver="DAQP", discretization=discretization), step)
+    v_xy, gyro = mpc._model.closed_form_constants()[:2]
+    rng = np.random.default_rng(3)
+    for trial in range(20):
+        x0 = rng.standard_normal(6) * [1.0, 1.0, 3.0, 0.5, 0.5, 120.0 * step]
+        reference = rng.standard_normal((5, 6))
+        u_prev = rng.standard_normal(4)
+        f_hat = None if trial % 2 else 0.1 * rng.standard_normal(3)
+        assert mpc._fast.write(x0, reference, u_prev, f_hat)
+        G, H = mpc._model(float(x0[2]), float(x0[5]))
+        d = disturbance_offset(float(x0[2]), f_hat, mpc.step)
+        expected = [G, H, x0, mpc.tracked_reference(reference, d).T, u_prev[:, None],
+                    np.tile(d[:, None], (1, 5))]
+        assert abs(complex(-v_xy * step, gyro * x0[5] * step)) < 0.1 or step == 0.1
+        for view, value in zip(mpc.condensed.views, expected, strict=True):
+            np.testing.assert_allclose(view, value, rtol=1e-12, atol=1e-12)
+        if discretization != "zoh-closed":
+            np.testing.assert_array_equal(mpc.condensed.views[0], G)
+            np.testing.assert_array_equal(mpc.condensed.views[1], H)
+    before = mpc.condensed.theta.copy()
+    for bad in range(4):
+        inputs = [x0.copy(), reference.copy(), u_prev.copy(), np.zeros(3)]
+        inputs[bad].flat[-1] = np.nan
+        assert not mpc._fast.write(*inputs)
+        np.testing.assert_array_equal(mpc.condensed.theta, before)
+
+
+def test_kernel_build_errors_are_one_line(tmp_path, monkeypatch) -> None:
+    # Built into an empty cache: a failing compiler and a missing one are one-line
+    # BuildErrors (the command line reports them as such, exit 1); a built kernel is taken
+    # from the cache without a compiler.
+    monkeypatch.setenv("MWMR_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "cc --no-such-option")
+    with pytest.raises(BuildError, match="compiling the MPC kernel failed") as failed:
+        load_kernel()
+    assert "\n" not in str(failed.value) and "no-such-option" in str(failed.value)
+    monkeypatch.delenv("CC")
+    monkeypatch.setenv("PATH", str(tmp_path))
+    with pytest.raises(BuildError, match=r"^no C compiler found") as missing:
+        load_kernel()
+    assert "\n" not in str(missing.value)
+    monkeypatch.undo()
+    monkeypatch.setenv("MWMR_CACHE", str(tmp_path))
+    load_kernel()
+    monkeypatch.setenv("PATH", str(tmp_path))
+    assert load_kernel().mwmr_condense is not None
