@@ -55,7 +55,7 @@ class Parameters(ctypes.Structure):
     form's constants, the inputs' and outputs' addresses, theta and the parameters' offsets
     in it); see there what each is."""
 
-    _fields_ = [(n, _INT) for n in ("horizon", "closed_form", "shift", "has_f")]
+    _fields_ = [(n, _INT) for n in ("horizon", "model", "shift", "has_f")]
     _fields_ += [(n, ctypes.c_double) for n in ("T", "v_xy", "gyro")]
     _fields_ += [(n, _PTR) for n in ("g0", "h0", "z0", "x0", "reference", "u_prev", "f_hat",
                                      "G", "H", "d", "theta")]

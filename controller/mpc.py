@@ -85,12 +85,17 @@ class MPCSolution:
     d: np.ndarray | None = None
 
 
+KERNEL_MODELS = {"zoh-closed": 1, "euler": 2}
+"""The discretizations the kernel evaluates itself (``model`` in controller/parameters.c)."""
+
+
 class FastParameters:
     """The MPC's parameter values from its inputs, written into a condensed QP's parameter
     vector by the kernel (``controller/parameters.c``, docs/design.md §4.2a): the inputs are
-    copied into buffers, the kernel checks them (all finite), evaluates the model (the
-    closed-form ZOH there, else ``G``, ``H`` given by :class:`DiscreteModel`), the
-    disturbance offset and the reference shift, and writes every parameter into ``theta``.
+    copied into buffers, the kernel checks them (all finite), evaluates the model (its
+    copies of ``"zoh-closed"`` and ``"euler"``; ``"zoh"``'s ``G``, ``H`` are given by
+    :class:`DiscreteModel`), the disturbance offset and the reference shift, and writes
+    every parameter into ``theta``.
 
     Parameters
     ----------
@@ -113,8 +118,11 @@ class FastParameters:
         self._args = (condensed, model, settings)
         n = settings.horizon
         self._model = model
-        self._closed = model.method == "zoh-closed"
+        kernel_model = KERNEL_MODELS.get(model.method, 0)
+        self._given = kernel_model == 0
         v_xy, gyro, g0, h0, z0 = model.closed_form_constants()
+        if model.method == "euler":  # the entries that do not depend on phi0, vphi0
+            g0, h0 = model(0.0, 0.0)
         self._x0, self._reference = np.zeros(N_X), np.zeros((n, N_X))
         self._u_prev, self._f_hat = np.zeros(N_U), np.zeros(3)
         self.G, self.H, self.d = np.zeros((N_X, N_X)), np.zeros((N_X, N_U)), np.zeros(N_X)
@@ -127,7 +135,7 @@ class FastParameters:
                 raise ValueError("FastParameters: the parameters must be column-major views")
             offsets.append((view.ctypes.data - theta) // view.itemsize)
         self._struct = Parameters(
-            horizon=n, closed_form=int(self._closed), shift=int(settings.shift_velocity_reference),
+            horizon=n, model=kernel_model, shift=int(settings.shift_velocity_reference),
             has_f=0, T=model.T, v_xy=v_xy, gyro=gyro,
             **{name: a.ctypes.data for name, a in zip(("g0", "h0", "z0", "theta"), self._keep,
                                                       strict=True)},
@@ -158,7 +166,7 @@ class FastParameters:
         self._struct.has_f = f_hat is not None
         if f_hat is not None:
             np.copyto(self._f_hat, f_hat)
-        if not self._closed:
+        if self._given:
             phi, vphi = float(x0[2]), float(x0[5])
             if not (math.isfinite(phi) and math.isfinite(vphi)):
                 return False

@@ -2,8 +2,9 @@
  * vector theta (docs/design.md §4.2a), for controller/mpc.py's DAQP path.
  *
  * Copies of equations whose reference is Python (tests/test_condensed.py compares them to
- * 1e-12): the closed-form zero-order hold of controller/model.py (DiscreteModel,
- * "zoh-closed", eq. 15 of the frozen model), the disturbance offset
+ * 1e-12): the models of controller/model.py's DiscreteModel, its closed-form zero-order
+ * hold ("zoh-closed", eq. 15 of the frozen model) and forward Euler ("euler", eq. 16), the
+ * disturbance offset
  * d = [T R(phi) f_hat, 0, 0, 0] (controller.model.disturbance_offset) and the velocity
  * reference shift v_ref - d[0:3] / T (MPC.tracked_reference). Parameters in theta are
  * column-major, at the offsets CVXPY gave them.
@@ -17,18 +18,19 @@
 
 typedef struct {
     int horizon;
-    int closed_form; /* 1: G, H by the closed-form ZOH here; 0: given in G, H */
+    int model;       /* G, H: 0 given (DiscreteModel), 1 "zoh-closed", 2 "euler" here */
     int shift;       /* shift_velocity_reference */
     int has_f;       /* f_hat given (else zero) */
     double T;
-    /* the closed form's constants (DiscreteModel): V_xx, the gyroscopic coefficient c,
-       the constant parts of G (6 x 6) and H (6 x 4), row-major, and B0's planar rows as
-       complex numbers B0_x + i B0_y (4, as pairs) */
+    /* the models' constants (DiscreteModel): V_xx, the gyroscopic coefficient c, the
+       constant parts of G (6 x 6) and H (6 x 4), row-major ("zoh-closed": the yaw channel;
+       "euler": G and H at phi = vphi = 0), and B0's planar rows as complex numbers
+       B0_x + i B0_y (4, as pairs) */
     double v_xy, gyro;
     const double *g0, *h0, *z0;
     /* inputs: x0 (6), reference (horizon x 6, row-major), u_prev (4), f_hat (3) */
     const double *x0, *reference, *u_prev, *f_hat;
-    /* G (6 x 6) and H (6 x 4), row-major (outputs of the closed form, else inputs), d (6) */
+    /* G (6 x 6) and H (6 x 4), row-major (outputs of the model here, else inputs), d (6) */
     double *G, *H, *d;
     /* theta and each parameter's offset in it */
     double *theta;
@@ -81,6 +83,21 @@ static void closed_form(const Parameters *p, double phi, double vphi) {
     }
 }
 
+/* eq. (16): G = E + T A, H = T B; of the entries that depend on phi0 and vphi0, the
+   gyroscopic ones T (-/+ c vphi0) and the planar rows of T B = T R(phi0) B0 */
+static void euler(const Parameters *p, double phi, double vphi) {
+    double *G = p->G, *H = p->H;
+    for (int i = 0; i < NX * NX; i++) G[i] = p->g0[i];
+    for (int i = 0; i < NX * NU; i++) H[i] = p->h0[i];
+    const double gyro = p->gyro * vphi;
+    G[3 * NX + 4] = p->T * -gyro, G[4 * NX + 3] = p->T * gyro;
+    const double complex turn = cexp(CMPLX(0.0, phi));
+    for (int w = 0; w < NU; w++) {
+        const double complex h = p->T * (turn * CMPLX(p->z0[2 * w], p->z0[2 * w + 1]));
+        H[3 * NU + w] = creal(h), H[4 * NU + w] = cimag(h);
+    }
+}
+
 /* 0, or -1 (nothing written) when an input is not finite */
 EXPORT int mwmr_parameters(const Parameters *p) {
     const int n = p->horizon;
@@ -88,7 +105,8 @@ EXPORT int mwmr_parameters(const Parameters *p) {
         || !all_finite(p->u_prev, NU) || (p->has_f && !all_finite(p->f_hat, 3)))
         return -1;
     const double phi = p->x0[2];
-    if (p->closed_form) closed_form(p, phi, p->x0[5]);
+    if (p->model == 1) closed_form(p, phi, p->x0[5]);
+    if (p->model == 2) euler(p, phi, p->x0[5]);
     double *d = p->d, *th = p->theta;
     for (int i = 0; i < NX; i++) d[i] = 0.0;
     if (p->has_f) {
