@@ -6,11 +6,15 @@ wall times (median, p95, max) for the euler (eq. 16) and zoh discretizations and
 ``controller.solver``: CLARABEL through CVXPY (the reference, ``problem.solve``) and DAQP on
 the condensed QP (docs/design.md §4.2a; the solver's own time is the ``daqp.solve`` call).
 The ratio ``MPC.solve / solver`` is the project's cost around the solver (goal <= 3x for
-DAQP), both medians over the same closed-loop QPs in one run. For DAQP the time of
-``MPC.solve`` is then split, on the same QPs again: the model (``DiscreteModel``), the
-condensing and mapping back (``CondensedQP.solve`` without its ``daqp.solve`` calls), DAQP,
-and the rest (input checks, reference, ``MPCSolution``). Then the time of ``linearize`` +
-``discretize`` alone (c2d, expm, closed form) and the constructor (canonicalization) time.
+DAQP), both medians over the same closed-loop QPs in one run (the plant's integrator runs
+between solves, as in a run: caches are cold; only the ``MPC.solve`` call is timed, its
+reference evaluated before). For DAQP the time of ``MPC.solve`` is then split, re-solving
+the same QPs back to back (warm caches): the parameters (inputs copied, the model, the C
+kernel writing the parameter vector), the condensing and mapping back
+(``CondensedQP.solve_written`` without its ``daqp.solve`` calls: the C kernel, the copies
+of DAQP's results, the solution), DAQP, and the rest (shape checks, ``MPCSolution``). Then
+the time of ``linearize`` + ``discretize`` alone (c2d, expm, closed form) and the
+constructor (canonicalization) time.
 
     /work/venv/bin/python bench/bench_mpc_solve.py [--solves 500] [--sensitivity]
 
@@ -30,7 +34,7 @@ from scipy.integrate import solve_ivp
 from threadpoolctl import threadpool_limits
 
 from controller.model import DiscreteModel, discretize, linearize
-from controller.mpc import DAQP_PRIMAL_TOL, MPC
+from controller.mpc import DAQP_PRIMAL_TOL, KERNEL_MODELS, MPC
 from controller.settings import MPCSettings
 from plant_fmu.reference import RobotParams, state_derivative, wheel_matrix
 from scenarios.loader import load_scenario, scenario_path
@@ -97,7 +101,7 @@ def breakdown(mpc: MPC, inputs: list[tuple]) -> None:
                            ("condensed", t3 - t2), ("daqp", out.solve_ms * 1e-3)):
             parts[key].append(value * 1e6)
     med = {key: float(np.median(v)) for key, v in parts.items()}
-    where = ("closed form in the kernel" if mpc.settings.discretization == "zoh-closed"
+    where = ("in the kernel" if mpc.settings.discretization in KERNEL_MODELS
              else "DiscreteModel in Python")
     print(f"  split (us, medians, warm): parameters {med['parameters']:.1f} (model: {where}), "
           f"condensing + mapping back {med['condensed'] - med['daqp']:.1f}, daqp.solve "

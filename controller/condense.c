@@ -56,7 +56,7 @@ typedef struct {
        fixed-slack QP hq (nd x nd), fq, aq (ngen x nd), bu, bl (nd + ngen); DAQP's k (nd)
        and lam (nd + ngen); whole QP hc (nk x nk), fc, ac (ngen x nk), buw, blw
        (nk + ngen), its k (nk); the slacks' reduced costs (nk - nd); result w (nw) and
-       out = [cost, finite] */
+       out = [cost, finite, largest slack] */
     double *theta, *b, *g_rhs, *qw, *j2;
     double *hq, *fq, *aq, *bu, *bl, *k, *lam;
     double *hc, *fc, *ac, *buw, *blw, *kw;
@@ -161,12 +161,14 @@ EXPORT int mwmr_condense(const Kernel *c) {
     return 0;
 }
 
-/* the cost at w: 1/2 w' Pw w + qw' w + (quadratic and linear terms in theta); out[1]: all
-   of w and the cost finite */
+/* out = [the cost at w: 1/2 w' Pw w + qw' w + (quadratic and linear terms in theta), all
+   of w and the cost finite, the largest slack (0 if none is positive)] */
 static void finish(const Kernel *c) {
     const int nw = c->nx + c->nk;
-    double cost = c->b[c->nup + c->nlow + c->ngen];
+    double cost = c->b[c->nup + c->nlow + c->ngen], slack = 0.0;
     int finite = 1;
+    for (int r = c->nx + c->nd; r < nw; r++)
+        if (c->w[r] > slack) slack = c->w[r];
     for (int r = 0; r < nw; r++) {
         double pw = 0.0;
         for (int e = c->p_ptr[r]; e < c->p_ptr[r + 1]; e++) pw += c->p_val[e] * c->w[c->p_col[e]];
@@ -176,6 +178,7 @@ static void finish(const Kernel *c) {
     for (int e = 0; e < c->ncq; e++) cost += c->cq_v[e] * c->theta[c->cq_i[e]] * c->theta[c->cq_j[e]];
     c->out[0] = cost;
     c->out[1] = finite && isfinite(cost);
+    c->out[2] = slack;
 }
 
 EXPORT int mwmr_accept(const Kernel *c) {

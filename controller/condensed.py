@@ -56,7 +56,8 @@ class CondensedSolution:
     [ms]; w: the solution ``(x, k)`` (states, then the kept variables; each variable's
     entries column-major, see ``CondensedQP.slice_of``), None unless ``flag == 1``; cost:
     the problem's objective value at that point; finite: all of ``w`` and the cost are
-    finite; layout: variable id, shape and slice of ``w`` per variable.
+    finite; max_slack: the largest of the kept variables with a linear cost only, or 0 when
+    none is positive; layout: variable id, shape and slice of ``w`` per variable.
     """
 
     flag: int
@@ -64,6 +65,7 @@ class CondensedSolution:
     w: np.ndarray | None = None
     cost: float | None = None
     finite: bool = False
+    max_slack: float = 0.0
     layout: list[tuple[int, tuple[int, ...], slice]] = field(default_factory=list)
 
     @property
@@ -327,7 +329,7 @@ class CondensedQP:
         self._kw = point("kw", np.zeros(nk))
         point("reduced", np.zeros(max(1, nk - nd)))
         self._w = point("w", np.zeros(nw))
-        self._out = point("out", np.zeros(2))
+        self._out = point("out", np.zeros(3))
         self._struct = kern
         self._lib = load_kernel()
         address = ctypes.addressof(kern)
@@ -512,4 +514,4 @@ class CondensedQP:
             return CondensedSolution(flag=flag, solve_ms=seconds * 1e3)
         return CondensedSolution(flag=1, solve_ms=seconds * 1e3, w=self._w.copy(),
                                  cost=float(self._out[0]), finite=bool(self._out[1]),
-                                 layout=self._layout)
+                                 max_slack=float(self._out[2]), layout=self._layout)

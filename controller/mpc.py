@@ -267,7 +267,7 @@ class MPC:
                           if s.solver == FAST_SOLVER else None)
         if self.condensed is not None:
             self._fast = FastParameters(self.condensed, self._model, s)
-            self._fast_slices = [self.condensed.slice_of(v) for v in (self._U, self._X, self._S)]
+            self._fast_slices = [self.condensed.slice_of(v) for v in (self._U, self._X)]
 
     @property
     def horizon(self) -> int:
@@ -438,10 +438,10 @@ class MPC:
             return self._fail("non-finite solution (DAQP exit flag 1)", out.solve_ms)
         # the variables are stored column-major: read row-major they are their transposes
         n = self.settings.horizon
-        w, (su, sx, ss) = out.w, self._fast_slices
+        w, (su, sx) = out.w, self._fast_slices
         return MPCSolution(ok=True, status=cp.OPTIMAL, solve_ms=out.solve_ms,
                            u=w[su].reshape(n, N_U), x_pred=w[sx].reshape(n + 1, N_X),
-                           cost=out.cost, max_slack=max(float(w[ss].max()), 0.0),
+                           cost=out.cost, max_slack=out.max_slack,
                            G=fast.G.copy(), H=fast.H.copy(), d=fast.d.copy())
 
     def tracked_reference(self, reference: np.ndarray, d: np.ndarray,
