@@ -149,7 +149,9 @@ def time_model(params: RobotParams, repeats: int = 2000) -> None:
     for method in ("euler", "zoh", "zoh-closed"):
         model = DiscreteModel(params, 0.1, method)
         t = run(lambda x, model=model: model(x[2], x[5]))
-        print(f"DiscreteModel {method:<10}           {t:7.1f} us/call   (what MPC.solve calls)")
+        where = "CLARABEL path; DAQP: in the kernel" if method in KERNEL_MODELS else "both paths"
+        print(f"DiscreteModel {method:<10}           {t:7.1f} us/call   (what MPC.solve calls: "
+              f"{where})")
 
 
 def sensitivity(params: RobotParams, solves: int) -> None:

@@ -9,9 +9,10 @@ over its variable vector ``z`` (the problem's variables and the auxiliary ones o
 canonicalization). :class:`CondensedQP` takes that map once (docs/design.md §4.2a): the
 auxiliary variables are eliminated at construction (their defining equalities do not depend
 on ``theta``), which leaves the QP in ``w = (x, k)``, the states ``x`` and the kept variables
-``k`` (inputs and slacks). Per solve it only evaluates the map and condenses it, with a fixed
-sequence of numpy products into preallocated buffers: the state equalities (the dynamics
-(15)) give ``x = Gamma k + g``, and DAQP's ``daqp.solve`` gets the dense QP
+``k`` (inputs and slacks). Per solve it only evaluates the map and condenses it, in the C
+kernel ``controller/condense.c`` (sparse loops over the constant matrices stored at
+construction, into preallocated buffers): the state equalities (the dynamics (15)) give
+``x = Gamma k + g``, and DAQP's ``daqp.solve`` gets the dense QP
 
     min 1/2 k' Hc k + fc' k   s.t.  lower <= k <= upper (simple bounds),
                                     Ac k <= bupper (the other inequalities).
