@@ -69,7 +69,7 @@ def _library_path() -> Path:
     for source in SOURCES:
         h.update(source.read_bytes())
     _, ext = fmi_platform()
-    return cache_dir() / f"condense-{h.hexdigest()[:20]}{ext}"
+    return cache_dir() / f"mpc-kernel-{h.hexdigest()[:20]}{ext}"
 
 
 def _compile(out: Path) -> None:
