@@ -129,11 +129,12 @@ class FastParameters:
         self._keep = (np.ascontiguousarray(g0), np.ascontiguousarray(h0),
                       np.ascontiguousarray(z0).view(float), condensed.theta)
         theta = condensed.theta.ctypes.data
-        offsets = []
-        for view in condensed.views:
-            if not (view.flags.f_contiguous and view.base is not None):
-                raise ValueError("FastParameters: the parameters must be column-major views")
-            offsets.append((view.ctypes.data - theta) // view.itemsize)
+        shapes = [(N_X, N_X), (N_X, N_U), (N_X,), (N_X, n), (N_U, 1), (N_X, n)]
+        if [view.shape for view in condensed.views] != shapes or not all(
+                view.flags.f_contiguous for view in condensed.views):
+            raise ValueError(f"FastParameters: expected column-major parameters of shapes "
+                             f"{shapes} (G, H, x0, reference, u_prev, d)")
+        offsets = [(view.ctypes.data - theta) // view.itemsize for view in condensed.views]
         self._struct = Parameters(
             horizon=n, model=kernel_model, shift=int(settings.shift_velocity_reference),
             has_f=0, T=model.T, v_xy=v_xy, gyro=gyro,
