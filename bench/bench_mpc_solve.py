@@ -6,11 +6,15 @@ wall times (median, p95, max) for the euler (eq. 16) and zoh discretizations and
 ``controller.solver``: CLARABEL through CVXPY (the reference, ``problem.solve``) and DAQP on
 the condensed QP (docs/design.md §4.2a; the solver's own time is the ``daqp.solve`` call).
 The ratio ``MPC.solve / solver`` is the project's cost around the solver (goal <= 3x for
-DAQP), both medians over the same closed-loop QPs in one run. For DAQP the time of
-``MPC.solve`` is then split, on the same QPs again: the model (``DiscreteModel``), the
-condensing and mapping back (``CondensedQP.solve`` without its ``daqp.solve`` calls), DAQP,
-and the rest (input checks, reference, ``MPCSolution``). Then the time of ``linearize`` +
-``discretize`` alone (c2d, expm, closed form) and the constructor (canonicalization) time.
+DAQP), both medians over the same closed-loop QPs in one run (the plant's integrator runs
+between solves, as in a run: caches are cold; only the ``MPC.solve`` call is timed, its
+reference evaluated before). For DAQP the time of ``MPC.solve`` is then split, re-solving
+the same QPs back to back (warm caches): the parameters (inputs copied, the model, the C
+kernel writing the parameter vector), the condensing and mapping back
+(``CondensedQP.solve_written`` without its ``daqp.solve`` calls: the C kernel, the copies
+of DAQP's results, the solution), DAQP, and the rest (shape checks, ``MPCSolution``). Then
+the time of ``linearize`` + ``discretize`` alone (c2d, expm, closed form) and the
+constructor (canonicalization) time.
 
     /work/venv/bin/python bench/bench_mpc_solve.py [--solves 500] [--sensitivity]
 
@@ -30,7 +34,7 @@ from scipy.integrate import solve_ivp
 from threadpoolctl import threadpool_limits
 
 from controller.model import DiscreteModel, discretize, linearize
-from controller.mpc import DAQP_PRIMAL_TOL, MPC
+from controller.mpc import DAQP_PRIMAL_TOL, KERNEL_MODELS, MPC
 from controller.settings import MPCSettings
 from plant_fmu.reference import RobotParams, state_derivative, wheel_matrix
 from scenarios.loader import load_scenario, scenario_path
@@ -55,9 +59,10 @@ def closed_loop(params: RobotParams, settings: MPCSettings, solves: int,
     solve_ms, call_ms, errors, failures, inputs = [], [], [], 0, []
     for k in range(solves):
         t = k * T
-        inputs.append((state[:6].copy(), lemniscate(t + T * np.arange(1, n + 1)), u_prev))
-        c0 = time.perf_counter()
-        sol = mpc.solve(state[:6], lemniscate(t + T * np.arange(1, n + 1)), u_prev)
+        reference = lemniscate(t + T * np.arange(1, n + 1))
+        inputs.append((state[:6].copy(), reference, u_prev))
+        c0 = time.perf_counter()  # the reference is evaluated before: only MPC.solve is timed
+        sol = mpc.solve(state[:6], reference, u_prev)
         call_ms.append((time.perf_counter() - c0) * 1e3)
         if sol.ok and sol.u is not None:
             solve_ms.append(sol.solve_ms)
@@ -77,28 +82,31 @@ def closed_loop(params: RobotParams, settings: MPCSettings, solves: int,
 
 
 def breakdown(mpc: MPC, inputs: list[tuple]) -> None:
-    """Median wall time per part of ``MPC.solve`` on the fast path, re-solving ``inputs``."""
+    """Median wall time per part of ``MPC.solve`` on the fast path, re-solving ``inputs``
+    back to back (warm caches): the parameters (inputs copied, the model, the kernel's
+    parameter writing), the condensed QP (kernel condensing, ``daqp.solve``, mapping back)
+    and the rest (checks, ``MPCSolution``)."""
     assert mpc.condensed is not None
-    parts: dict[str, list[float]] = {"MPC.solve": [], "model": [], "condensed": [], "daqp": []}
+    parts: dict[str, list[float]] = {"MPC.solve": [], "parameters": [], "condensed": [],
+                                     "daqp": []}
     for x0, reference, u_prev in inputs:
         t0 = time.perf_counter()
         mpc.solve(x0, reference, u_prev)
         t1 = time.perf_counter()
-        G, H = mpc._model(float(x0[2]), float(x0[5]))
+        mpc._fast.write(x0, reference, u_prev, None)
         t2 = time.perf_counter()
-        d = np.zeros(6)
-        values = [G, H, x0, mpc.tracked_reference(reference, d).T, u_prev[:, None], d[:, None]]
+        out = mpc.condensed.solve_written(primal_tol=DAQP_PRIMAL_TOL)
         t3 = time.perf_counter()
-        out = mpc.condensed.solve(values, primal_tol=DAQP_PRIMAL_TOL)
-        t4 = time.perf_counter()
-        for key, value in (("MPC.solve", t1 - t0), ("model", t2 - t1), ("condensed", t4 - t3),
-                           ("daqp", out.solve_ms * 1e-3)):
+        for key, value in (("MPC.solve", t1 - t0), ("parameters", t2 - t1),
+                           ("condensed", t3 - t2), ("daqp", out.solve_ms * 1e-3)):
             parts[key].append(value * 1e6)
     med = {key: float(np.median(v)) for key, v in parts.items()}
-    print(f"  split (us, medians): model {med['model']:.1f}, condensing + mapping back "
-          f"{med['condensed'] - med['daqp']:.1f}, daqp.solve {med['daqp']:.1f}, rest "
-          f"{med['MPC.solve'] - med['model'] - med['condensed']:.1f} "
-          f"(MPC.solve {med['MPC.solve']:.1f})")
+    where = ("in the kernel" if mpc.settings.discretization in KERNEL_MODELS
+             else "DiscreteModel in Python")
+    print(f"  split (us, medians, warm): parameters {med['parameters']:.1f} (model: {where}), "
+          f"condensing + mapping back {med['condensed'] - med['daqp']:.1f}, daqp.solve "
+          f"{med['daqp']:.1f}, rest {med['MPC.solve'] - med['parameters'] - med['condensed']:.1f}"
+          f" (MPC.solve {med['MPC.solve']:.1f})")
 
 
 def stats(ms: np.ndarray) -> str:
@@ -141,7 +149,9 @@ def time_model(params: RobotParams, repeats: int = 2000) -> None:
     for method in ("euler", "zoh", "zoh-closed"):
         model = DiscreteModel(params, 0.1, method)
         t = run(lambda x, model=model: model(x[2], x[5]))
-        print(f"DiscreteModel {method:<10}           {t:7.1f} us/call   (what MPC.solve calls)")
+        where = "CLARABEL path; DAQP: in the kernel" if method in KERNEL_MODELS else "both paths"
+        print(f"DiscreteModel {method:<10}           {t:7.1f} us/call   (what MPC.solve calls: "
+              f"{where})")
 
 
 def sensitivity(params: RobotParams, solves: int) -> None:

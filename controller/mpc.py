@@ -33,6 +33,8 @@ Choices the paper leaves open (docs/design.md §4.2 and §7):
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -41,6 +43,7 @@ import cvxpy as cp
 import numpy as np
 
 from controller.condensed import DAQP_EXIT_FLAGS, CondensedQP
+from controller.kernel import Parameters, load_kernel
 from controller.model import N_U, N_X, DiscreteModel, disturbance_offset
 from controller.settings import FAST_SOLVER, MPCSettings
 from plant_fmu.reference import RobotParams
@@ -80,6 +83,98 @@ class MPCSolution:
     G: np.ndarray | None = None
     H: np.ndarray | None = None
     d: np.ndarray | None = None
+
+
+KERNEL_MODELS = {"zoh-closed": 1, "euler": 2}
+"""The discretizations the kernel evaluates itself (``model`` in controller/parameters.c)."""
+
+
+class FastParameters:
+    """The MPC's parameter values from its inputs, written into a condensed QP's parameter
+    vector by the kernel (``controller/parameters.c``, docs/design.md §4.2a): the inputs are
+    copied into buffers, the kernel checks them (all finite), evaluates the model (its
+    copies of ``"zoh-closed"`` and ``"euler"``; ``"zoh"``'s ``G``, ``H`` are given by
+    :class:`DiscreteModel`), the disturbance offset and the reference shift, and writes
+    every parameter into ``theta``.
+
+    Parameters
+    ----------
+    condensed : CondensedQP
+        The QP; its parameters in the order ``G, H, x0, reference, u_prev, d``.
+    model : DiscreteModel
+        The prediction model of the MPC.
+    settings : MPCSettings
+        Horizon and ``shift_velocity_reference``.
+
+    Attributes
+    ----------
+    G, H, d : numpy.ndarray
+        (6, 6), (6, 4), (6,): the model and the disturbance offset of the last
+        :meth:`write` (buffers, overwritten by the next).
+    """
+
+    def __init__(self, condensed: CondensedQP, model: DiscreteModel,
+                 settings: MPCSettings) -> None:
+        self._args = (condensed, model, settings)
+        n = settings.horizon
+        self._model = model
+        kernel_model = KERNEL_MODELS.get(model.method, 0)
+        self._given = kernel_model == 0
+        v_xy, gyro, g0, h0, z0 = model.closed_form_constants()
+        if model.method == "euler":  # the entries that do not depend on phi0, vphi0
+            g0, h0 = model(0.0, 0.0)
+        self._x0, self._reference = np.zeros(N_X), np.zeros((n, N_X))
+        self._u_prev, self._f_hat = np.zeros(N_U), np.zeros(3)
+        self.G, self.H, self.d = np.zeros((N_X, N_X)), np.zeros((N_X, N_U)), np.zeros(N_X)
+        self._keep = (np.ascontiguousarray(g0), np.ascontiguousarray(h0),
+                      np.ascontiguousarray(z0).view(float), condensed.theta)
+        theta = condensed.theta.ctypes.data
+        shapes = [(N_X, N_X), (N_X, N_U), (N_X,), (N_X, n), (N_U, 1), (N_X, n)]
+        if [view.shape for view in condensed.views] != shapes or not all(
+                view.flags.f_contiguous for view in condensed.views):
+            raise ValueError(f"FastParameters: expected column-major parameters of shapes "
+                             f"{shapes} (G, H, x0, reference, u_prev, d)")
+        offsets = [(view.ctypes.data - theta) // view.itemsize for view in condensed.views]
+        self._struct = Parameters(
+            horizon=n, model=kernel_model, shift=int(settings.shift_velocity_reference),
+            has_f=0, T=model.T, v_xy=v_xy, gyro=gyro,
+            **{name: a.ctypes.data for name, a in zip(("g0", "h0", "z0", "theta"), self._keep,
+                                                      strict=True)},
+            **{name: a.ctypes.data for name, a in (
+                ("x0", self._x0), ("reference", self._reference), ("u_prev", self._u_prev),
+                ("f_hat", self._f_hat), ("G", self.G), ("H", self.H), ("d", self.d))},
+            **dict(zip(("off_g", "off_h", "off_x0", "off_ref", "off_u", "off_d"), offsets,
+                       strict=True)))
+        self._write = functools.partial(load_kernel().mwmr_parameters,
+                                        ctypes.addressof(self._struct))
+
+    def __reduce__(self) -> tuple:
+        """Pickled as its construction (the kernel's struct holds addresses)."""
+        return (FastParameters, self._args)
+
+    def write(self, x0: np.ndarray, reference: np.ndarray, u_prev: np.ndarray,
+              f_hat: np.ndarray | None) -> bool:
+        """Write the parameters of the QP at these inputs (shapes as :meth:`MPC.solve`).
+
+        Returns
+        -------
+        bool
+            False (nothing written) when an input has a non-finite entry.
+        """
+        np.copyto(self._x0, x0)
+        np.copyto(self._reference, reference)
+        np.copyto(self._u_prev, u_prev)
+        self._struct.has_f = f_hat is not None
+        if f_hat is not None:
+            np.copyto(self._f_hat, f_hat)
+        if self._given:
+            phi, vphi = float(x0[2]), float(x0[5])
+            if not (math.isfinite(phi) and math.isfinite(vphi)):
+                return False
+            G, H = self._model(phi, vphi)
+            np.copyto(self.G, G)
+            np.copyto(self.H, H)
+        return self._write() == 0
 
 
 class MPC:
@@ -171,6 +266,9 @@ class MPC:
         #: the compiled QP condensed for DAQP, with ``solver = "DAQP"`` (else None)
         self.condensed = (CondensedQP(self.problem, self._params, self._X, [self._U, self._S])
                           if s.solver == FAST_SOLVER else None)
+        if self.condensed is not None:
+            self._fast = FastParameters(self.condensed, self._model, s)
+            self._fast_slices = [self.condensed.slice_of(v) for v in (self._U, self._X)]
 
     @property
     def horizon(self) -> int:
@@ -200,6 +298,18 @@ class MPC:
     def _fail(status: str, solve_ms: float = 0.0) -> MPCSolution:
         return MPCSolution(ok=False, status=status, solve_ms=solve_ms, u=None, x_pred=None)
 
+    def _check_shapes(self, x0: np.ndarray, reference: np.ndarray, u_prev: np.ndarray,
+                      f_hat: np.ndarray | None) -> None:
+        """Raise ``ValueError`` (a programming error) for an input of the wrong shape."""
+        n = self.settings.horizon
+        if (x0.shape == (N_X,) and reference.shape == (n, N_X) and u_prev.shape == (N_U,)
+                and (f_hat is None or f_hat.shape == (3,))):
+            return
+        for name, value, shape in (("x0", x0, (N_X,)), ("reference", reference, (n, N_X)),
+                                   ("u_prev", u_prev, (N_U,)), ("f_hat", f_hat, (3,))):
+            if value is not None and value.shape != shape:
+                raise ValueError(f"MPC.solve: {name} has shape {value.shape}, expected {shape}")
+
     def _check_inputs(
         self,
         x0: np.ndarray,
@@ -208,21 +318,16 @@ class MPC:
         f_hat: np.ndarray | None,
     ) -> str | None:
         """The reason why the inputs are unusable (non-finite), or None; a wrong shape is a
-        programming error and raises ``ValueError``. One sum per input when all are finite
-        (a sum is finite unless an entry is not, or it overflows: then each is checked)."""
-        n = self.settings.horizon
-        inputs = (("x0", x0, (N_X,)), ("reference", reference, (n, N_X)),
-                  ("u_prev", u_prev, (N_U,)), ("f_hat", f_hat, (3,)))
-        total = 0.0
-        for name, value, shape in inputs:
-            if value is None:
-                continue
-            if value.shape != shape:
-                raise ValueError(f"MPC.solve: {name} has shape {value.shape}, expected {shape}")
-            total += value.sum()
+        programming error and raises ``ValueError``. One sum of squares per input when all
+        are finite (finite unless an entry is not, or it overflows: then each is checked)."""
+        self._check_shapes(x0, reference, u_prev, f_hat)
+        total = np.vdot(x0, x0) + np.vdot(reference, reference) + np.vdot(u_prev, u_prev)
+        if f_hat is not None:
+            total += np.vdot(f_hat, f_hat)
         if math.isfinite(total):
             return None
-        for name, value, _ in inputs:
+        for name, value in (("x0", x0), ("reference", reference), ("u_prev", u_prev),
+                            ("f_hat", f_hat)):
             if value is not None and not np.isfinite(value).all():
                 return f"invalid input: {name} has non-finite entries"
         return None
@@ -273,6 +378,8 @@ class MPC:
         reference = np.asarray(reference, dtype=float)
         u_prev = np.asarray(u_prev, dtype=float)
         f = None if f_hat is None else np.asarray(f_hat, dtype=float)
+        if self.condensed is not None:
+            return self._solve_condensed(x0, reference, u_prev, f)
         reason = self._check_inputs(x0, reference, u_prev, f)
         if reason is not None:
             return self._fail(reason)
@@ -283,8 +390,6 @@ class MPC:
         # the parameters' values, d broadcast over the horizon
         values = [G, H, x0, self.tracked_reference(reference, d).T, u_prev[:, None],
                   d[:, None]]
-        if self.condensed is not None:
-            return self._solve_condensed(values, G, H, d)
         for parameter, value in zip(self._params, values, strict=True):
             parameter.value = np.broadcast_to(value, parameter.shape)
 
@@ -315,23 +420,33 @@ class MPC:
             G=G, H=H, d=d,
         )
 
-    def _solve_condensed(self, values: list[np.ndarray], G: np.ndarray, H: np.ndarray,
-                         d: np.ndarray) -> MPCSolution:
-        """The same QP through :class:`controller.condensed.CondensedQP` and DAQP."""
+    def _solve_condensed(self, x0: np.ndarray, reference: np.ndarray, u_prev: np.ndarray,
+                         f: np.ndarray | None) -> MPCSolution:
+        """The same QP through :class:`controller.condensed.CondensedQP` and DAQP, its
+        parameters written by :class:`FastParameters`."""
         assert self.condensed is not None
-        out = self.condensed.solve(values, primal_tol=DAQP_PRIMAL_TOL)
-        if out.values is None:
+        self._check_shapes(x0, reference, u_prev, f)
+        fast = self._fast
+        if not fast.write(x0, reference, u_prev, f):
+            return self._fail(self._check_inputs(x0, reference, u_prev, f)
+                              or "invalid input: non-finite entries")
+        out = self.condensed.solve_written(primal_tol=DAQP_PRIMAL_TOL)
+        if out.w is None:
             reason = DAQP_EXIT_FLAGS.get(out.flag, "unknown")
             return self._fail(f"solver status: DAQP exit flag {out.flag} ({reason})",
                               out.solve_ms)
         if not out.finite:
             return self._fail("non-finite solution (DAQP exit flag 1)", out.solve_ms)
-        u, x_pred, slack = (out.values[v.id] for v in (self._U, self._X, self._S))
-        return MPCSolution(ok=True, status=cp.OPTIMAL, solve_ms=out.solve_ms, u=u.T,
-                           x_pred=x_pred.T, cost=out.cost,
-                           max_slack=max(float(slack.max()), 0.0), G=G, H=H, d=d)
+        # the variables are stored column-major: read row-major they are their transposes
+        n = self.settings.horizon
+        w, (su, sx) = out.w, self._fast_slices
+        return MPCSolution(ok=True, status=cp.OPTIMAL, solve_ms=out.solve_ms,
+                           u=w[su].reshape(n, N_U), x_pred=w[sx].reshape(n + 1, N_X),
+                           cost=out.cost, max_slack=out.max_slack,
+                           G=fast.G.copy(), H=fast.H.copy(), d=fast.d.copy())
 
-    def tracked_reference(self, reference: np.ndarray, d: np.ndarray) -> np.ndarray:
+    def tracked_reference(self, reference: np.ndarray, d: np.ndarray,
+                          out: np.ndarray | None = None) -> np.ndarray:
         """The reference the QP tracks: with ``shift_velocity_reference``, the wheel-driven
         velocity that produces the reference pose rate, ``v_ref - R(phi0) f_hat``.
 
@@ -341,13 +456,19 @@ class MPC:
             (N, 6) reference states ``r(t_k + j)``.
         d : numpy.ndarray
             (6,) disturbance offset of the solve (:func:`controller.model.disturbance_offset`).
+        out : numpy.ndarray, optional
+            (N, 6) array to write into (e.g. a view of the condensed QP's parameters).
 
         Returns
         -------
         numpy.ndarray
-            (N, 6), a new array.
+            (N, 6): ``out``, or a new array.
         """
-        ref = np.array(reference, dtype=float)
+        if out is None:
+            ref = np.array(reference, dtype=float)
+        else:
+            ref = out
+            ref[...] = reference
         if self.settings.shift_velocity_reference:
             ref[:, 3:6] -= d[0:3] / self.step
         return ref
