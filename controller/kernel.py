@@ -17,7 +17,7 @@ import hashlib
 import subprocess
 from pathlib import Path
 
-from plant_fmu.build import BuildError, _find_compiler, cache_dir, fmi_platform
+from plant_fmu.build import BuildError, cache_dir, find_compiler, fmi_platform
 from plant_fmu.files import write_atomic
 
 __all__ = ["Kernel", "Parameters", "load_kernel"]
@@ -73,7 +73,7 @@ def _library_path() -> Path:
 
 
 def _compile(out: Path) -> None:
-    compiler = _find_compiler()
+    compiler = find_compiler()
     cmd = [*compiler, *CFLAGS, *map(str, SOURCES), "-o", str(out), "-lm"]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)

@@ -445,8 +445,7 @@ class MPC:
                            cost=out.cost, max_slack=out.max_slack,
                            G=fast.G.copy(), H=fast.H.copy(), d=fast.d.copy())
 
-    def tracked_reference(self, reference: np.ndarray, d: np.ndarray,
-                          out: np.ndarray | None = None) -> np.ndarray:
+    def tracked_reference(self, reference: np.ndarray, d: np.ndarray) -> np.ndarray:
         """The reference the QP tracks: with ``shift_velocity_reference``, the wheel-driven
         velocity that produces the reference pose rate, ``v_ref - R(phi0) f_hat``.
 
@@ -456,19 +455,13 @@ class MPC:
             (N, 6) reference states ``r(t_k + j)``.
         d : numpy.ndarray
             (6,) disturbance offset of the solve (:func:`controller.model.disturbance_offset`).
-        out : numpy.ndarray, optional
-            (N, 6) array to write into (e.g. a view of the condensed QP's parameters).
 
         Returns
         -------
         numpy.ndarray
-            (N, 6): ``out``, or a new array.
+            (N, 6), a new array.
         """
-        if out is None:
-            ref = np.array(reference, dtype=float)
-        else:
-            ref = out
-            ref[...] = reference
+        ref = np.array(reference, dtype=float)
         if self.settings.shift_velocity_reference:
             ref[:, 3:6] -= d[0:3] / self.step
         return ref

@@ -106,7 +106,7 @@ def _source_files() -> list[Path]:
     return sorted(files, key=lambda p: p.relative_to(SRC_DIR).as_posix())
 
 
-def _find_compiler() -> list[str]:
+def find_compiler() -> list[str]:
     """The C compiler command: ``$CC`` (may carry flags) if found, else cc, gcc or clang."""
     env = os.environ.get("CC", "").strip()
     candidates = [shlex.split(env)] if env else []
@@ -214,7 +214,7 @@ def build_fmu(out: Path | None = None, force: bool = False) -> Path:
     cached = cdir / f"{MODEL_IDENTIFIER}-{platform_dir}-{digest[:20]}.fmu"
 
     if force or not cached.is_file():
-        compiler = _find_compiler()  # only needed when building: a cached FMU needs none
+        compiler = find_compiler()  # only needed when building: a cached FMU needs none
         cdir.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(prefix="mwmr-build-") as tmp:
             lib = Path(tmp) / f"{MODEL_IDENTIFIER}{ext}"

@@ -160,7 +160,7 @@ def test_sources_in_the_fmu_rebuild_it(fmu_path: Path, tmp_path: Path) -> None:
     (fileset,) = config.sourceFileSets
     src = tmp_path / "sources"
     lib = tmp_path / "rebuilt.so"
-    cmd = [*build._find_compiler(), "-shared", "-fPIC", "-O2", "-o", str(lib)]
+    cmd = [*build.find_compiler(), "-shared", "-fPIC", "-O2", "-o", str(lib)]
     cmd += [f"-I{src / d}" for d in fileset.includeDirectories]
     cmd += [str(src / f) for f in fileset.sourceFiles] + ["-lm"]
     subprocess.run(cmd, check=True, capture_output=True)

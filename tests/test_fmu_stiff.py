@@ -38,7 +38,7 @@ DENSE = slice(2, 6)   # phi, vx, vy, vphi: the states the derivatives depend on 
 def model_lib(tmp_path_factory: pytest.TempPathFactory, fmu_info) -> tuple[ctypes.CDLL, type]:
     """model.c alone as a shared library (its functions visible), and its ModelData layout."""
     lib = tmp_path_factory.mktemp("model") / "model.so"
-    cmd = [*build._find_compiler(), "-std=c99", "-O2", "-shared", "-fPIC", "-o", str(lib),
+    cmd = [*build.find_compiler(), "-std=c99", "-O2", "-shared", "-fPIC", "-o", str(lib),
            str(build.SRC_DIR / "model.c"), "-lm"]
     subprocess.run(cmd, check=True, capture_output=True)
     n_real = 1 + max(v.valueReference for v in fmu_info.md.modelVariables if v.type == "Real")
