@@ -70,6 +70,7 @@ from identification.output_error import (
     OEResult,
     fit_output_error,
     robust_quantile,
+    step_test,
 )
 from identification.regression import (
     PARAM_NAMES,
@@ -366,13 +367,11 @@ class _Progress:
     def __init__(self, show: bool) -> None:
         self.bar = tqdm(total=len(STAGES), desc="identify", unit="stage", file=sys.stderr,
                         disable=not show)
-        self.started = False
 
     def stage(self, name: str) -> None:
-        """Mark the previous stage done and show ``name``."""
-        if self.started:
-            self.bar.update(1)
-        self.started = True
+        """Show ``name``, the stages before it done (a stage run again, as the output error
+        of a second friction model, leaves the count as it is)."""
+        self.bar.update(max(STAGES.index(name) - self.bar.n, 0))
         self.bar.set_description_str(f"identify: {name}")
 
     def finish(self) -> None:
@@ -396,12 +395,11 @@ class _ModelFit:
 
 def _fit_model(model: FrictionModel, data: IdentData, fit: IdentData,
                fixed: dict[str, float], window: int, fw: np.ndarray | None, hold: str,
-               refine: bool, bar: _Progress, timings: dict[str, float], t0: float,
-               warm: dict[str, float] | None = None, with_w_s: bool = True) -> _ModelFit:
-    """The linear fit of ``model``'s rows, then (``refine``) the output-error fit from it, or
-    from ``warm`` (output-error values of an earlier fit) where given, ``w_s`` refined too
-    for a Stribeck model ``with_w_s``, and its residual analysis; stage timings go to
-    ``timings`` (the linear stage's from ``t0``)."""
+               refine: bool, bar: _Progress, timings: dict[str, float], t0: float
+               ) -> _ModelFit:
+    """The linear fit of ``model``'s rows, then (``refine``) the output-error fit from it
+    (``w_s`` refined too for a Stribeck model) and its residual analysis; stage timings go
+    to ``timings`` (the linear stage's from ``t0``)."""
     fixed, geometry = {**fixed, **model.fix}, model.geometry
     lin = fit_linear(model.regressor, fixed=fixed, base=geometry, source=data.source,
                      lag=window)
@@ -418,10 +416,8 @@ def _fit_model(model: FrictionModel, data: IdentData, fit: IdentData,
     fitted = [n for n, e in zip(PARAM_NAMES, lin.estimated, strict=True)
               if e and n not in uncertain]
     oe_start = dict(zip(PARAM_NAMES, start, strict=True))
-    if warm is not None:
-        oe_start.update({n: warm[n] for n in fitted})
-    if model.name == "stribeck" and "fs" in fitted and with_w_s:   # w_s refined (§6.9)
-        oe_start["w_s"] = warm.get("w_s", geometry.w_s) if warm else geometry.w_s
+    if model.name == "stribeck" and "fs" in fitted:   # w_s refined (§6.9)
+        oe_start["w_s"] = geometry.w_s
         fitted.append("w_s")
     result = _ModelFit(lin, uncertain, fitted, None, None, start.copy(), lin.ci95.copy(),
                        lin.ci95.copy())
@@ -445,20 +441,28 @@ def _fit_model(model: FrictionModel, data: IdentData, fit: IdentData,
     return result
 
 
-def _stribeck_unearned(model: FrictionModel, stage: _ModelFit) -> str | None:
-    """Why the Stribeck model chosen by BIC is not kept, or None: when the linear stage could
-    not determine ``fs`` (it was held), or the output-error fit cannot tell it from 0."""
-    if model.fallback is None:
+def _fs_undetermined(stage: _ModelFit) -> str | None:
+    """Why the linear stage of the Stribeck model did not determine ``fs`` (held), or None."""
+    if "fs" in stage.fitted:
         return None
-    j = PARAM_NAMES.index("fs")
-    if "fs" not in stage.fitted:
-        why = stage.lin.reasons.get("fs")
-        return "the linear stage could not determine fs" + (f" ({why})" if why else "")
-    if stage.oe is not None and stage.oe.improved and stage.final_ci[j, 0] <= 0.0:
-        lo, hi = stage.final_ci[j]
-        return (f"the output-error fit could not tell fs = {stage.final_values[j]:.3g} N.m "
-                f"from 0 (95 % interval [{max(lo, 0.0):.3g}, {hi:.3g}])")
-    return None
+    why = stage.lin.reasons.get("fs")
+    return "the linear stage could not determine fs" + (f" ({why})" if why else "")
+
+
+def _fs_from_zero(coulomb: _ModelFit, fit: IdentData, geometry: RobotParams,
+                  fw: np.ndarray | None) -> str | None:
+    """Why the output error cannot tell ``fs`` from 0, or None: one Gauss-Newton step with
+    ``fs`` (Stribeck speed ``geometry.w_s``) from the Coulomb model's output-error fit,
+    whose 95 % interval must exclude 0 (docs/design.md §6.9). None as well when that fit did
+    not improve on its linear estimate (nothing to test from)."""
+    oe = coulomb.oe
+    if oe is None or not oe.improved:
+        return None
+    fs, (lo, hi) = step_test(fit, geometry, oe, "fs", fw=fw)
+    if lo > 0.0:
+        return None
+    return (f"the output-error fit could not tell fs = {fs:.3g} N.m from 0 (95 % interval "
+            f"[{max(lo, 0.0):.3g}, {hi:.3g}], one Gauss-Newton step from the Coulomb fit)")
 
 
 def _stages(data: IdentData, fit: IdentData, val: IdentData | None, note: str,
@@ -479,27 +483,32 @@ def _stages(data: IdentData, fit: IdentData, val: IdentData | None, note: str,
             "phidot - vphi and included in the model (it turns the body under the "
             "wheel-driven velocity)")
     model = select_friction(fit, geometry, fixed, window, fw, forced=friction, hold=hold)
-    # a Stribeck model that BIC chose is fitted with w_s held first: if fs cannot be told
-    # from 0, w_s means nothing (and its fit wanders)
-    stage = _fit_model(model, data, fit, fixed, window, fw, hold, refine, bar, timings, t0,
-                       with_w_s=model.fallback is None)
-    reason = _stribeck_unearned(model, stage)
-    if reason is not None:
+    stribeck_chosen = model.fallback is not None
+    stage = _fit_model(model, data, fit, fixed, window, fw, hold,
+                       refine and not stribeck_chosen, bar, timings, t0)
+    if stribeck_chosen:
         # The Stribeck term the linear stage's BIC chose (errors in the wheel speeds near
-        # zero can favour it on a long log, docs/design.md §6.9) does not earn its place:
-        # the Coulomb model is fitted instead, from the values found so far.
-        notes.append(f"friction model: {reason}, so the Coulomb model is used")
-        warm = (dict(zip(OE_NAMES, stage.oe.values, strict=True))
-                if stage.oe is not None and stage.oe.improved else None)
-        model = model.fallback
-        model.selection["fallback"] = reason
-        stage = _fit_model(model, data, fit, fixed, window, fw, hold, refine, bar, timings,
-                           time.perf_counter(), warm)
-    elif model.fallback is not None and stage.oe is not None and stage.oe.improved:
-        # fs earned its place: now w_s too, from the values found
-        warm = dict(zip(OE_NAMES, stage.oe.values, strict=True))
-        stage = _fit_model(model, data, fit, fixed, window, fw, hold, refine, bar, timings,
-                           time.perf_counter(), warm)
+        # zero can favour it on a long log) must earn its place: the linear stage must have
+        # determined fs, and the output error must tell it from 0 at the Coulomb model's fit
+        # (docs/design.md §6.9). Then the Stribeck model is fitted as with --friction
+        # stribeck, else the Coulomb fit is the result.
+        coulomb = None
+        reason = _fs_undetermined(stage)
+        if reason is None and refine:
+            coulomb = _fit_model(model.fallback, data, fit, fixed, window, fw, hold, refine,
+                                 bar, timings, time.perf_counter())
+            reason = _fs_from_zero(coulomb, fit, model.geometry, fw)
+        if reason is not None:
+            notes.append(f"friction model: {reason}, so the Coulomb model is used")
+            model = model.fallback
+            model.selection["fallback"] = reason
+            if coulomb is None:
+                coulomb = _fit_model(model, data, fit, fixed, window, fw, hold, refine, bar,
+                                     timings, time.perf_counter())
+            stage = coulomb
+        elif refine:
+            stage = _fit_model(model, data, fit, fixed, window, fw, hold, refine, bar,
+                               timings, time.perf_counter())
     fixed, geometry = {**fixed, **model.fix}, model.geometry
     lin, uncertain, oe, diagnostics = stage.lin, stage.uncertain, stage.oe, stage.diagnostics
     final_values, final_ci, nominal_ci = stage.final_values, stage.final_ci, stage.nominal_ci

@@ -98,6 +98,9 @@ count, at 0.5 ms by much less than the noise of a 4096-count encoder
 (``bench/bench_identify.py`` and the tests check the resulting accuracy)."""
 RK4_STABLE = 2.5
 """Largest ``h * lambda`` used (RK4 is stable on the real axis up to 2.78)."""
+EXP_FLOOR = -700.0
+"""Floor of the Stribeck term's exponent in the simulation: ``exp(-700)`` ~ 1e-304 is zero
+beside any torque, and underflowing arguments make numpy's ``exp`` some ten times slower."""
 CHANNELS = ("theta1", "theta2", "theta3", "theta4", "x", "y", "phi")
 QUANT_DRAWS = 400
 """Simulated error draws for the covariance under encoder quantization."""
@@ -149,10 +152,14 @@ class BodySimulator:
     """Vectorized RK4 of the body-frame dynamics for a batch of parameter sets and segments.
 
     Integrated state ``[u_x, u_y, vphi, s_x, s_y, s_phi]`` (``s = int u``) with batch axes
-    ``(B, S)``: B parameter sets, S segments; the rates of ``u`` are
-    :class:`plant_fmu.reference.BodyDynamics`. The displacement
-    ``q = int R(s_phi) [u_x, u_y]`` is integrated afterwards with Simpson's rule on the log
-    steps (midpoints from the RK4 substeps), which saves the trigonometry in every RK4 stage.
+    ``(B, S)``: B parameter sets, S segments; the rates of ``u`` are those of
+    :class:`plant_fmu.reference.BodyDynamics` with :class:`plant_fmu.reference.Friction`,
+    written with the batch's constants folded in (:meth:`params`, :meth:`_udot`) so that an
+    RK4 stage is a dozen numpy operations: this loop is the cost of the output-error stage
+    (docs/design.md §6.10; a test checks the rates against the reference equations). The
+    displacement ``q = int R(s_phi) [u_x, u_y]`` is integrated afterwards with Simpson's rule
+    on the log steps (midpoints from the RK4 substeps), which saves the trigonometry in every
+    RK4 stage.
 
     Parameters
     ----------
@@ -174,6 +181,45 @@ class BodySimulator:
         self.r = geometry.r
         self.w_eps, self.w_s = geometry.w_eps, geometry.w_s
         self.paper_model = geometry.model_variant == 1
+        self.x_of_u = self.dynamics.f0_r / self.w_eps          # w / w_eps = x_of_u u
+        # F0^T F0 = diag(4, 4, 4 a^2) (docs/design.md §6.5): the viscous generalized force
+        # F0^T D w / r = D diag(4, 4, 4 a^2) u / r^2
+        self.viscous = np.diag(self.dynamics.f0t_r @ self.dynamics.f0_r)[:, None]
+
+    def _udot(self, u: np.ndarray, force: np.ndarray, prm: dict,
+              fw: np.ndarray | None = None) -> np.ndarray:
+        """``udot`` (3, N) of :meth:`plant_fmu.reference.BodyDynamics.rates` for ``u``
+        (3, N), the generalized torque ``force`` = ``M^-1 F0^T tau / r`` (3, N) and the
+        batch constants ``prm`` of :meth:`params`; ``fw`` (N,) is a yaw-rate disturbance.
+
+        The friction ``(fc + fs exp(-(w / w_s)^2)) tanh(w / w_eps)`` of
+        :class:`plant_fmu.reference.Friction` is evaluated in ``x = w / w_eps``, as
+        ``(fc + fs exp(c x^2)) tanh(x)`` with ``c = -(w_eps / w_s)^2``, and without the
+        Stribeck term when the batch has none; the exponent is floored at EXP_FLOOR."""
+        x = self.x_of_u @ u
+        sgn = np.tanh(x)
+        if prm["stribeck"]:
+            bump = x * x
+            bump *= prm["c"]
+            # exp(-700) ~ 1e-304 for what would underflow: fs times it vanishes beside fc
+            # all the same, and numpy's exp is some ten times slower on underflow
+            np.maximum(bump, EXP_FLOOR, out=bump)
+            np.exp(bump, out=bump)
+            bump *= prm["fs"]
+            bump += prm["fc"]
+            sgn *= bump
+        else:
+            sgn *= prm["fc"]
+        g = self.dynamics.f0t_r @ sgn
+        g *= prm["minv"]
+        out = force - g
+        out -= prm["kv"] * u
+        mu = prm["gyro"] * u[2]
+        if fw is not None:
+            mu += fw
+        out[0] += mu * u[1]
+        out[1] -= mu * u[0]
+        return out
 
     def _rates(self, y: np.ndarray, tau: np.ndarray, prm: dict,
                fw: np.ndarray | None = None) -> np.ndarray:
@@ -183,16 +229,13 @@ class BodySimulator:
         ``vphi + fw``, see :meth:`simulate`)."""
         u = y[0:3]
         out = np.empty_like(y)
-        out[0:3] = self.dynamics.rates(u, tau, prm["m"], prm["imt"], prm["ijt"],
-                                       prm["friction"])
+        out[0:3] = self._udot(u, prm["minv"] * (self.dynamics.f0t_r @ tau), prm, fw)
         out[3:6] = u
-        if fw is not None:
-            out[0] += fw * u[1]
-            out[1] -= fw * u[0]
         return out
 
     def params(self, values: np.ndarray, segments: int = 1) -> dict:
-        """Flattened batch parameters from ``values`` (B, 9) or (B, 10) in OE_NAMES order.
+        """Flattened batch constants of :meth:`_udot` from ``values`` (B, 9) or (B, 10) in
+        OE_NAMES order.
 
         Parameters
         ----------
@@ -205,19 +248,26 @@ class BodySimulator:
         Returns
         -------
         dict
-            ``m`` (B * S,) the centripetal mass ``m_c`` of
-            :class:`plant_fmu.reference.BodyDynamics` [kg] (``m``, or 0 for eq. 10),
-            ``friction`` (:class:`plant_fmu.reference.Friction` over the batch),
-            ``imt`` = ``1 / (m + k)`` and ``ijt`` = ``1 / (Jz + k a^2)`` (B * S,).
+            With ``M = diag(m + k, m + k, Jz + k a^2)`` of
+            :class:`plant_fmu.reference.BodyDynamics` (its inverse from ``inertia``) over
+            the batch of N = B * S: ``minv`` (3, N) the diagonal of ``M^-1``, ``gyro`` (N,)
+            ``m_c / (m + k)`` (0 for eq. 10), ``kv`` (3, N) the viscous term
+            ``M^-1 D_theta F0^T F0 / r^2``, ``fc`` (4, N) the Coulomb torques, ``fs`` (N,)
+            the Stribeck torque, ``c`` (N,) ``-(w_eps / w_s)^2`` and ``stribeck`` whether
+            any ``fs`` is non-zero.
         """
         values = np.asarray(values, dtype=float)
         by_name = {n: np.repeat(values[:, i], segments)
                    for i, n in enumerate(OE_NAMES[: values.shape[1]])}
         m_c, imt, ijt = self.dynamics.inertia(by_name["m"], by_name["Jz"], by_name["Jw"],
                                               self.paper_model)
-        w_s = by_name.get("w_s", self.w_s)
-        return {"m": m_c, "friction": Friction.from_values(by_name, self.w_eps, w_s),
-                "imt": imt, "ijt": ijt}
+        minv = np.stack([imt, imt, ijt])
+        w_s = by_name.get("w_s", np.full_like(by_name["m"], self.w_s))
+        fs = by_name["fs"]
+        return {"minv": minv, "gyro": m_c * imt,
+                "kv": minv * by_name["D_theta"] * self.viscous,
+                "fc": np.stack([by_name[f"fc{i}"] for i in range(1, 5)]), "fs": fs,
+                "c": -((self.w_eps / w_s) ** 2), "stribeck": bool(np.any(fs != 0.0))}
 
     def simulate(self, values: np.ndarray, u0: np.ndarray, tau: np.ndarray, dt: float,
                  n_sub: int, fw: np.ndarray | None = None) -> np.ndarray:
@@ -262,22 +312,43 @@ class BodySimulator:
         mid = np.empty((n_steps, 6, n))
         out[0] = y
         h = dt / n_sub
-        taus = np.repeat(tau[:, :, :, None, :], b, axis=3).reshape(n_steps, terms, 4, n)
+        # the generalized torque M^-1 F0^T tau / r of each step (its polynomial's
+        # coefficients), for the whole batch: once per step, not per RK4 stage
+        force = np.einsum("ki,ltis->ltks", self.dynamics.f0t_r, tau)          # (L-1, K, 3, S)
+        forces = (np.repeat(force[:, :, :, None, :], b, axis=3).reshape(n_steps, terms, 3, n)
+                  * prm["minv"])
         fws = None if fw is None else np.repeat(np.asarray(fw, dtype=float)[:, None, :], b,
                                                 axis=1).reshape(n_steps, n)
+        k = np.empty((6, n))
         for j in range(n_steps):
-            t0 = t1 = t2 = taus[j, 0]
+            f0 = f1 = f2 = forces[j, 0]
             fj = None if fws is None else fws[j]
             for i in range(n_sub):
                 if terms > 1:               # torque at the RK4 stage times
-                    t0 = evaluate(taus[j], i / n_sub)
-                    t1 = evaluate(taus[j], (i + 0.5) / n_sub)
-                    t2 = evaluate(taus[j], (i + 1.0) / n_sub)
-                k1 = self._rates(y, t0, prm, fj)
-                k2 = self._rates(y + (0.5 * h) * k1, t1, prm, fj)
-                k3 = self._rates(y + (0.5 * h) * k2, t1, prm, fj)
-                k4 = self._rates(y + h * k3, t2, prm, fj)
-                y = y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+                    f0 = evaluate(forces[j], i / n_sub)
+                    f1 = evaluate(forces[j], (i + 0.5) / n_sub)
+                    f2 = evaluate(forces[j], (i + 1.0) / n_sub)
+                u = y[0:3]
+                k1 = self._udot(u, f0, prm, fj)
+                u2 = u + (0.5 * h) * k1
+                k2 = self._udot(u2, f1, prm, fj)
+                u3 = u + (0.5 * h) * k2
+                k3 = self._udot(u3, f1, prm, fj)
+                u4 = u + h * k3
+                k4 = self._udot(u4, f2, prm, fj)
+                # y + h/6 (k1 + 2 k2 + 2 k3 + k4) for [udot, sdot = u] at the four stages
+                k2 += k3
+                k2 *= 2.0
+                k2 += k1
+                k2 += k4
+                u2 += u3
+                u2 *= 2.0
+                u2 += u
+                u2 += u4
+                k[0:3] = k2
+                k[3:6] = u2
+                k *= h / 6.0
+                y = y + k
                 if i == half - 1:
                     mid[j] = y
             out[j + 1] = y
@@ -362,6 +433,8 @@ class OEResult:
         The samples of the fitted data that each segment covers.
     hold : str
         The input hold used (:data:`identification.data.INPUT_HOLDS`).
+    u0 : ndarray, shape (3, S) or None
+        The segments' initial body velocities at the solution [m/s, m/s, rad/s].
     """
 
     values: np.ndarray
@@ -387,6 +460,7 @@ class OEResult:
     residuals: np.ndarray | None = None
     segment_index: np.ndarray | None = None
     hold: str = "zoh"
+    u0: np.ndarray | None = None
 
     @property
     def improved(self) -> bool:
@@ -787,6 +861,93 @@ def robust_quantile(n_seg: int) -> float:
     return float(student_t.ppf(0.975, max(n_seg - 1, 1)))
 
 
+def _covariances(prob: _Problem, r: np.ndarray, jac: np.ndarray, sigma: np.ndarray,
+                 q: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """The nominal and the cluster-robust covariance (10, 10) of ``prob``'s fitted
+    parameters at its evaluation ``r, jac`` (the last one of ``prob``; zero rows and columns
+    for the others): ``s^2 (J^T J)^-1``, or under encoder quantization of step ``q`` that
+    over QUANT_DRAWS simulated errors (channel noise ``sigma``), and the sandwich of
+    :func:`cluster_covariance` (module docstring)."""
+    n_eff = prob.n_p + prob.S * (3 + len(CHANNELS))        # theta, u0, projected offsets
+    dof = max(r.size - n_eff, 1)
+    s2 = float(r @ r) / dof
+    jtj_inv = np.linalg.pinv(jac.T @ jac)
+    cov_p = s2 * jtj_inv
+    if q is not None:
+        scores = prob.quantization_scores(q, sigma, QUANT_DRAWS, np.random.default_rng(0))
+        cov_p = jtj_inv @ (scores.T @ scores / QUANT_DRAWS) @ jtj_inv
+    cov, cov_rob = np.zeros((2, len(OE_NAMES), len(OE_NAMES)))
+    cov[np.ix_(prob.fitted, prob.fitted)] = cov_p
+    cov_rob[np.ix_(prob.fitted, prob.fitted)] = cluster_covariance(r, jac, prob.S, jtj_inv)
+    return cov, cov_rob
+
+
+def _half_widths(cov: np.ndarray, cov_rob: np.ndarray, n_seg: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Half widths (10,) of the nominal 95 % intervals and of the reported ones, the wider
+    of the nominal and the cluster-robust (Student's t over ``n_seg`` segments)."""
+    half_nom = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    half_rob = robust_quantile(n_seg) * np.sqrt(np.clip(np.diag(cov_rob), 0.0, None))
+    return half_nom, np.maximum(half_nom, half_rob)
+
+
+def step_test(data: IdentData, geometry: RobotParams, oe: OEResult, free: str,
+              fw: np.ndarray | None = None) -> tuple[float, tuple[float, float]]:
+    """Whether the data want parameter ``free``, held in the output-error fit ``oe``: one
+    Gauss-Newton step from ``oe``'s solution with ``free`` fitted too, and its 95 % interval.
+
+    The step is the one-step estimator from the restricted fit (at which the other
+    parameters' gradient vanishes, so the step in ``free`` is its score test); its interval
+    is that of ``fit_output_error`` at that point, the wider of the nominal and the
+    cluster-robust one (docs/design.md §6.9). One batched evaluation on ``oe``'s segments,
+    channel weights, initial velocities and substeps.
+
+    Parameters
+    ----------
+    data : IdentData
+        The data ``oe`` was fitted to.
+    geometry : RobotParams
+        Supplies ``r``, ``a``, ``w_eps`` and, when ``oe`` held it, ``w_s``.
+    oe : OEResult
+        The restricted fit.
+    free : str
+        The parameter to free (of OE_NAMES, held in ``oe``).
+    fw : ndarray, shape (N,), optional
+        The yaw-rate disturbance ``oe`` was fitted with.
+
+    Returns
+    -------
+    value : float
+        ``free`` after the step.
+    ci95 : tuple of float
+        Its 95 % interval (not clipped).
+    """
+    j = OE_NAMES.index(free)
+    values = oe.values.copy()
+    w_s = OE_NAMES.index("w_s")
+    if not oe.fitted[w_s]:
+        values[w_s] = geometry.w_s
+    fit_mask = oe.fitted.copy()
+    fit_mask[j] = True
+    typical = np.array([TYPICAL_SCALE.get(n, 1e-2) for n in OE_NAMES])
+    sigma = np.array([oe.sigma[c] for c in CHANNELS])
+    prob = _Problem(data, geometry, values, fit_mask, oe.segment_index[:, 0],
+                    oe.segment_samples, oe.n_substeps, u0=oe.u0.T,
+                    phys_scale=np.maximum(np.abs(values), typical)[fit_mask],
+                    inv_sigma=1.0 / sigma, fw=fw, hold=oe.hold)
+    lower = np.where(np.array(OE_NAMES) == "w_s", W_S_BOUNDS[0], 0.0)[fit_mask]
+    upper = np.where(np.array(OE_NAMES) == "w_s", W_S_BOUNDS[1], np.inf)[fit_mask]
+    z = values[fit_mask]
+    r, jac = prob.evaluate(z)
+    z = np.clip(z + np.linalg.lstsq(jac, -r, rcond=None)[0], lower, upper)
+    prob.u0 = prob.u0_next
+    r, jac = prob.evaluate(z)                   # the interval where the step ends
+    cov, cov_rob = _covariances(prob, r, jac, sigma, oe.encoder_step)
+    value = float(prob.values(z)[j])
+    half = float(_half_widths(cov, cov_rob, prob.S)[1][j])
+    return value, (value - half, value + half)
+
+
 def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str, float],
                      fitted: Sequence[str], *, segment_s: float = SEGMENT_S,
                      max_nfev: int = 30, fw: np.ndarray | None = None,
@@ -873,22 +1034,10 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
         prob.settle(z)
     r, jac = prob.last_eval                         # projected, at z with settled u0
     prob._cache = (z.copy(), r, jac)
-    n_eff = prob.n_p + n_seg * (3 + len(CHANNELS))        # theta, u0, projected offsets
-    dof = max(r.size - n_eff, 1)
-    s2 = float(r @ r) / dof
-    jtj_inv = np.linalg.pinv(jac.T @ jac)
-    cov_p = s2 * jtj_inv
     q = quantization_step(data.theta)
-    if q is not None:
-        scores = prob.quantization_scores(q, sigma, QUANT_DRAWS, np.random.default_rng(0))
-        cov_p = jtj_inv @ (scores.T @ scores / QUANT_DRAWS) @ jtj_inv
     values = prob.values(z)
-    cov, cov_rob = np.zeros((2, len(OE_NAMES), len(OE_NAMES)))
-    cov[np.ix_(prob.fitted, prob.fitted)] = cov_p
-    cov_rob[np.ix_(prob.fitted, prob.fitted)] = cluster_covariance(r, jac, n_seg, jtj_inv)
-    half_nom = Z95 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    half_rob = robust_quantile(n_seg) * np.sqrt(np.clip(np.diag(cov_rob), 0.0, None))
-    half = np.maximum(half_nom, half_rob)
+    cov, cov_rob = _covariances(prob, r, jac, sigma, q)
+    half_nom, half = _half_widths(cov, cov_rob, n_seg)
     idx = prob.starts[:, None] + np.arange(seg_len)[None, :]
     return OEResult(values=values, cov=cov, cov_robust=cov_rob,
                     ci95=np.column_stack([values - half, values + half]),
@@ -901,4 +1050,5 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
                     encoder_step=q, start_theta_rms=start_rms,
                     noise_estimate=dict(zip(CHANNELS, map(float, noise), strict=True)),
                     theta_rms=float(np.sqrt(np.mean(prob.last_raw[..., :4] ** 2))),
-                    message=str(sol.message), wall_s=time.perf_counter() - t0)
+                    message=str(sol.message), wall_s=time.perf_counter() - t0,
+                    u0=prob.u0.copy())
