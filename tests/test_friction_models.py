@@ -24,11 +24,13 @@ STRIBECK = {"fs": 0.08, "w_s": 0.3}
 NOISY_SENSORS = ["sensors.pose_noise=[0.001, 0.001, 0.002]", "sensors.encoder_counts=4096"]
 
 
-def _fmu_log(out: Path, friction: dict[str, float]) -> Path:
-    """The excitation experiment (60 s at 100 Hz) co-simulated with the FMU, noisy sensors."""
+def _fmu_log(out: Path, friction: dict[str, float], sensors: list[str] = NOISY_SENSORS
+             ) -> Path:
+    """The excitation experiment (60 s at 100 Hz) co-simulated with the FMU, noisy sensors
+    unless ``sensors`` says otherwise."""
     plant = {**{k: v for k, v in TRUE.values().items() if k in
                 ("m", "Jz", "Jw", "D_theta", "fc1", "fc2", "fc3", "fc4")}, **friction}
-    overrides = [f"plant.{k}={v}" for k, v in plant.items()] + NOISY_SENSORS
+    overrides = [f"plant.{k}={v}" for k, v in plant.items()] + sensors
     run_scenario(load_scenario(SCENARIO_DIR / "excitation.toml", overrides), "open-loop", out,
                  progress=False)
     return out / "log.csv"
@@ -151,3 +153,40 @@ def test_a_stribeck_term_that_does_not_earn_its_place_falls_back_to_coulomb(coul
     direct = identify_data(load_log(coulomb_log), refine=False)
     for name in ("m", "Jz", "Jw", "D_theta", "fc1"):
         assert result.parameters[name].value == direct.parameters[name].value, name
+
+
+def test_a_stribeck_term_the_output_error_cannot_tell_from_zero_falls_back_to_coulomb(
+        tmp_path, monkeypatch):
+    """On the noise-free 60 s log of a plant without Stribeck friction the linear stage
+    determines a small fs (about 0.003 N m: the filter's residual near wheel reversals,
+    docs/design.md §6.9), so a Stribeck model chosen by BIC (taken here as for the test
+    above) is judged by the output error: one Gauss-Newton step with fs from the Coulomb
+    model's output-error fit cannot tell fs from 0, and the result is that of --friction
+    coulomb, bit for bit."""
+    import dataclasses
+
+    import identification.identify as ident
+
+    data = load_log(_fmu_log(tmp_path, {}, sensors=[]))
+    real = ident.select_friction
+
+    def bic_chose_stribeck(*args, **kwargs):
+        ladder = real(*args, **kwargs)
+        stribeck = real(*args, **{**kwargs, "forced": "stribeck"})
+        assert ladder.name == "coulomb" and stribeck.selection["models"]["stribeck"][
+            "fs_estimated"]
+        return dataclasses.replace(stribeck, fallback=ladder,
+                                   selection={**ladder.selection, "chosen": "stribeck"})
+
+    monkeypatch.setattr(ident, "select_friction", bic_chose_stribeck)
+    result = identify_data(data, holdout=0.0)
+    sel = result.model_selection
+    assert sel["chosen"] == "coulomb"
+    assert "could not tell fs" in sel["fallback"] and "one Gauss-Newton step" in sel["fallback"]
+    assert any("Coulomb model is used" in note for note in result.notes)
+    monkeypatch.undo()
+    direct = identify_data(data, holdout=0.0, friction="coulomb")
+    assert list(result.parameters) == list(direct.parameters)
+    for name, p in direct.parameters.items():
+        assert (result.parameters[name].value, result.parameters[name].ci95) == (p.value,
+                                                                                 p.ci95), name

@@ -22,7 +22,7 @@ import pytest
 from identification.data import IdentificationError, from_frame, load_log
 from identification.derivatives import acceleration_kernel, sg, sg_window, wheel_kinematics
 from identification.identify import format_table, identify
-from identification.output_error import BodySimulator
+from identification.output_error import EXP_FLOOR, OE_NAMES, BodySimulator
 from identification.regression import PARAM_NAMES, build_regressor, default_values
 from identification.validate import nrmse
 from mwmr.cli import main
@@ -30,6 +30,7 @@ from mwmr.identify import write_results
 from mwmr.master import run_scenario
 from mwmr.params import load_params
 from plant_fmu.reference import (
+    Friction,
     RobotParams,
     mass_matrix,
     rotation,
@@ -230,6 +231,39 @@ def test_body_simulator_matches_reference():
         errors.append(np.abs(theta - ref[:, 6:10]).max())
         assert np.allclose(out[:, 8] + 0.3, ref[:, 2], atol=10 * errors[-1])
     assert errors[1] < 1e-5 and errors[1] < errors[0] / 8      # converges at 4th order
+
+
+def test_body_simulator_rates_with_stribeck_friction_match_reference():
+    """The simulator's rates, with the batch's constants folded in (docs/design.md §6.10),
+    are those of reference.py's BodyDynamics and Friction for a batch of parameter sets with
+    Stribeck terms and yaw disturbances, also where exp(-(w / w_s)^2) underflows (its
+    exponent floored at EXP_FLOOR)."""
+    rng = np.random.default_rng(11)
+    n = 6
+    values = np.tile(np.r_[default_values(TRUE), 0.3], (n, 1))          # OE_NAMES order
+    values[:, :4] *= rng.uniform(0.5, 2.0, (n, 4))
+    values[:, 4:8] = rng.uniform(0.0, 0.2, (n, 4))
+    values[:, 8] = [0.0, 0.05, 0.08, 0.1, 0.02, 0.0]                    # fs
+    values[:, 9] = rng.uniform(0.03, 1.0, n)                            # w_s
+    for variant in (0, 1):
+        q = replace(TRUE, model_variant=variant)
+        sim = BodySimulator(q)
+        y = rng.normal(size=(6, n)) * [[0.5], [0.5], [1.0], [1.0], [1.0], [1.0]]
+        y[:, 0] *= 1e-3                                  # slow wheels: Coulomb's stiff region
+        tau = rng.uniform(-1.5, 1.5, (4, n))
+        fw = rng.normal(size=n) * 0.1
+        dy = sim._rates(y, tau, sim.params(values), fw)
+        by_name = dict(zip(OE_NAMES, values.T, strict=True))
+        friction = Friction.from_values(by_name, q.w_eps, by_name["w_s"])
+        w = sim.dynamics.wheel_speeds(y[0:3])
+        assert np.any((w / by_name["w_s"]) ** 2 > -EXP_FLOOR)         # exp underflows
+        m_c, inv_mt, inv_jt = sim.dynamics.inertia(by_name["m"], by_name["Jz"], by_name["Jw"],
+                                                   variant == 1)
+        udot = sim.dynamics.rates(y[0:3], tau, m_c, inv_mt, inv_jt, friction)
+        udot[0] += fw * y[1]
+        udot[1] -= fw * y[0]
+        np.testing.assert_allclose(dy[0:3], udot, rtol=1e-12, atol=1e-12 * np.abs(udot).max())
+        np.testing.assert_array_equal(dy[3:6], y[0:3])
 
 
 # --------------------------------------------------------------------------- accuracy

@@ -96,3 +96,19 @@ def test_long_log_goes_through_with_bounded_memory(short_frame):
     # values are not those of one copy: this log tests the scale, not the accuracy)
     assert result.linear.rows == 3 * (result.fit_samples - 2 * (15 // 2))
     assert all(np.isfinite(p.value) for p in result.parameters.values())
+
+
+def test_progress_bar_counts_each_stage_once(capsys):
+    """A stage run again (the output error of a Stribeck model chosen by BIC after that of
+    the Coulomb model, docs/design.md §6.9) does not push the bar past its stages."""
+    from identification.identify import STAGES, _Progress
+
+    bar = _Progress(True)
+    counts = []
+    for i in (0, 1, 2, 1, 2, 3):
+        bar.stage(STAGES[i])
+        counts.append(bar.bar.n)
+    bar.finish()
+    bar.bar.close()
+    assert counts == [0, 1, 2, 2, 2, 3] and bar.bar.n == bar.bar.total == len(STAGES)
+    assert "identify: validation" in capsys.readouterr().err
