@@ -12,8 +12,10 @@ Coulomb model's columns plus the ``fs`` column (plain least squares, rows weight
 the Coulomb fit) on a grid of ``w_s``, refined by a parabola through the best three points
 (in ``log w_s``). On a long log the profile uses PROFILE_CHUNKS pieces spread evenly
 over it, PROFILE_SAMPLES samples in all (``profile_samples`` in the block; all of a shorter
-log), so its cost stays bounded; the models are then fitted on all rows, which are built
-once per ``w_s`` (the viscous and Coulomb models share them).
+log), so its cost stays bounded; the models are then fitted on all rows. ``w_s`` enters
+only the ``fs`` column, so the rows are built once (the viscous and Coulomb models share
+them) and the profile and the Stribeck model only put in the ``fs`` column of their ``w_s``
+(:func:`identification.regression.stribeck_column`).
 The models are compared by the Gaussian log-likelihood of the two row types' residuals,
 ``-2 log L = sum over row types of n_type log(sigma_type^2)``. The residuals of the filtered
 equations are correlated over one Savitzky-Golay window (the lag of the HAC covariance), so
@@ -29,6 +31,7 @@ can make BIC prefer a Stribeck term that is not there, docs/design.md §6.9).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -41,6 +44,7 @@ from identification.regression import (
     Regressor,
     build_regressor,
     fit_linear,
+    stribeck_column,
 )
 from plant_fmu.reference import RobotParams
 
@@ -130,11 +134,15 @@ def _stribeck(fit: IdentData, geometry: RobotParams, coulomb: LinearEstimate, wi
     sig_t, sig_r = (max(sig, 1e-12) for sig in coulomb.sigma)
     pieces = _profile_pieces(fit, fw)
 
+    regs = [_rows(piece, geometry, window, fw_p, hold) for piece, fw_p in pieces]
+    A = np.concatenate([reg.A for reg in regs])
+    b = np.concatenate([reg.b for reg in regs])
+
     def cost(w_s: float) -> float:
+        # only the fs column depends on w_s
         geom = geometry.with_values({"w_s": w_s})
-        regs = [_rows(piece, geom, window, fw_p, hold) for piece, fw_p in pieces]
-        A = np.concatenate([reg.A for reg in regs])
-        b = np.concatenate([reg.b for reg in regs])
+        A[:, j] = np.concatenate([stribeck_column(piece.theta, piece.dt, geom, window)
+                                  for piece, _ in pieces])
         weights = np.tile([1.0 / sig_t, 1.0 / sig_t, 1.0 / sig_r], len(b) // 3)
         rhs = (b - A[:, ~free] @ coulomb.values[~free]) * weights
         a = A[:, free] * weights[:, None]
@@ -207,7 +215,10 @@ def select_friction(fit: IdentData, geometry: RobotParams, fixed: Mapping[str, f
             coulomb = coulomb or _fit(base_rows, geometry, {"fs": 0.0, **fixed}, window,
                                       fit.source)
             w_s, profile_samples = _stribeck(fit, geometry, coulomb, window, fw, hold)
-            rows = _rows(fit, geometry.with_values({"w_s": w_s}), window, fw, hold)
+            A = base_rows.A.copy()                      # w_s enters the fs column only
+            A[:, PARAM_NAMES.index("fs")] = stribeck_column(
+                fit.theta, fit.dt, geometry.with_values({"w_s": w_s}), window)
+            rows = dataclasses.replace(base_rows, A=A)
             lin = _fit(rows, geometry.with_values({"w_s": w_s}), fix, window, fit.source)
             fs = float(lin.values[PARAM_NAMES.index("fs")])
             fs_fitted = bool(lin.estimated[PARAM_NAMES.index("fs")])

@@ -149,15 +149,88 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     samples = np.arange(half, n - half)
     A = np.empty((len(samples), 3, len(PARAM_NAMES)))
     rhs = np.empty((len(samples), 3))
-    for s0 in range(half, n - half, CHUNK_SAMPLES):
-        s1 = min(s0 + CHUNK_SAMPLES, n - half)
-        a, b = max(0, s0 - 2 * half), min(n, s1 + 2 * half)
+    for s0, s1, a, b in _pieces(n, half):
         reg = _rows(theta[a:b], tau[a:b], dt, geometry, window, fine,
                     None if fw is None else fw[a:b], hold)
         keep = (reg.samples + a >= s0) & (reg.samples + a < s1)
         A[s0 - half: s1 - half] = reg.A.reshape(-1, 3, len(PARAM_NAMES))[keep]
         rhs[s0 - half: s1 - half] = reg.b.reshape(-1, 3)[keep]
     return Regressor(A=A.reshape(-1, len(PARAM_NAMES)), b=rhs.reshape(-1), samples=samples)
+
+
+def _pieces(n: int, half: int) -> list[tuple[int, int, int, int]]:
+    """The pieces of a long log (:func:`build_regressor`): rows ``s0 .. s1 - 1`` built from
+    samples ``a .. b - 1``, the rows extended by two half windows on each side."""
+    return [(s0, min(s0 + CHUNK_SAMPLES, n - half), max(0, s0 - 2 * half),
+             min(n, min(s0 + CHUNK_SAMPLES, n - half) + 2 * half))
+            for s0 in range(half, n - half, CHUNK_SAMPLES)]
+
+
+def stribeck_column(theta: np.ndarray, dt: float, geometry: RobotParams,
+                    window: int | None = None, fine: int = 8) -> np.ndarray:
+    """The ``fs`` column of :func:`build_regressor`'s rows for ``geometry.w_s``, alone.
+
+    ``w_s`` enters the rows only there, so the rows of another Stribeck speed are those of
+    any with this column put in: the ``w_s`` profile and the Stribeck model's rows
+    (docs/design.md §6.9) filter only the Stribeck function of the wheel speeds, which is
+    half the friction filtering and none of the rest. Built in the pieces of
+    :func:`build_regressor`, with the same arithmetic (equal to its column).
+
+    Parameters
+    ----------
+    theta : ndarray, shape (N, 4)
+        Cumulative encoder angles [rad].
+    dt : float
+        Sampling step [s].
+    geometry : RobotParams
+        Supplies ``r``, ``a``, ``w_eps`` and ``w_s``.
+    window : int, optional
+        SG window (samples), as for :func:`build_regressor`.
+    fine : int
+        As for :func:`build_regressor`.
+
+    Returns
+    -------
+    ndarray, shape (3n,)
+        The column, rows as those of :func:`build_regressor`.
+    """
+    window = window or sg_window(dt)
+    n, half = len(theta), window // 2
+    if n <= CHUNK_SAMPLES + 4 * half:
+        return _stribeck_rows(theta, dt, geometry, window, fine).reshape(-1)
+    col = np.empty((n - 2 * half, 3))
+    for s0, s1, a, b in _pieces(n, half):
+        piece = _stribeck_rows(theta[a:b], dt, geometry, window, fine)
+        col[s0 - half: s1 - half] = piece[s0 - a - half: s1 - a - half]
+    return col.reshape(-1)
+
+
+def _friction_filtered(w: np.ndarray, dt: float, geometry: RobotParams, window: int,
+                       fine: int, which: slice) -> np.ndarray:
+    """The ``which`` functions of :meth:`plant_fmu.reference.Friction.feedforward_basis` of
+    the SG wheel speeds ``w`` (N, 4), linearly interpolated on a grid ``fine`` times finer
+    than the log and filtered by the acceleration kernel g: (N - 2 half, 4, len(which))."""
+    half = window // 2
+    count = len(w) - 2 * half
+    g = acceleration_kernel(window, dt)
+    frac = np.arange(fine) / fine
+    wf = (w[:-1, None, :] + (w[1:] - w[:-1])[:, None, :] * frac[None, :, None])
+    wf = np.concatenate([wf.reshape(-1, 4), w[-1:]])
+    # the friction regressors are diagonal in the wheels: filter their two functions of w_i
+    basis = Friction.feedforward_basis(wf, geometry.w_eps, geometry.w_s)[..., which]
+    offsets = np.arange(-half * fine, half * fine + 1) / fine
+    g_f = np.interp(offsets, np.arange(-half, half + 1), g) * (dt / fine)
+    return _windows(basis, g_f, count, fine)
+
+
+def _stribeck_rows(theta: np.ndarray, dt: float, geometry: RobotParams, window: int,
+                   fine: int) -> np.ndarray:
+    """The ``fs`` column of :func:`_rows` (N - 2 half, 3)."""
+    kin = wheel_kinematics(np.asarray(theta, dtype=float), dt, geometry, window)
+    fb = _friction_filtered(kin.w, dt, geometry, window, fine, slice(1, 2))
+    col = np.einsum("ik,cij->ckj", wheel_matrix(0.0, geometry.a), fb)[..., 0] / geometry.r
+    col[:, 2] /= geometry.a
+    return col
 
 
 def _rows(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
@@ -239,14 +312,7 @@ def _rows(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: RobotParams,
     poly = step_polynomials(tau, hold)                      # (n - 1, K, 4)
     w_tau = dt * step_integrals(g[:-1], g[1:], poly.shape[1])        # (K, window - 1)
     tq = sum(_windows(poly[:, p], w_tau[p], count) for p in range(poly.shape[1]))
-    frac = np.arange(fine) / fine
-    wf = (kin.w[:-1, None, :] + (kin.w[1:] - kin.w[:-1])[:, None, :] * frac[None, :, None])
-    wf = np.concatenate([wf.reshape(-1, 4), kin.w[-1:]])
-    # the friction regressors are diagonal in the wheels: filter their two functions of w_i
-    basis = Friction.feedforward_basis(wf, geometry.w_eps, geometry.w_s)      # (fine n, 4, 2)
-    offsets = np.arange(-half * fine, half * fine + 1) / fine
-    g_f = np.interp(offsets, np.arange(-half, half + 1), g) * (dt / fine)
-    fb = _windows(basis, g_f, count, fine)                                     # (count, 4, 2)
+    fb = _friction_filtered(kin.w, dt, geometry, window, fine, slice(0, 2))  # (count, 4, 2)
     coul = np.concatenate([fb[..., :1] * np.eye(4), fb[..., 1:]], axis=-1)    # (count, 4, K)
 
     A = np.zeros((count, 3, len(PARAM_NAMES)))

@@ -58,6 +58,24 @@ def test_chunked_rows_equal_whole_log_rows(short_frame, monkeypatch):
     np.testing.assert_allclose(pieces.b, whole.b, rtol=0, atol=1e-12 * np.abs(whole.b).max())
 
 
+def test_stribeck_column_alone_equals_that_of_the_rows(short_frame, monkeypatch):
+    """The fs column built alone for another Stribeck speed (the w_s profile and the
+    Stribeck model's rows, docs/design.md §6.9) is the rows' fs column for that speed, for a
+    short log and for one built in pieces; the other columns do not depend on w_s."""
+    data = from_frame(short_frame)
+    j = regression.PARAM_NAMES.index("fs")
+    geom = RobotParams().with_values({"w_s": 0.11})
+    whole = build_regressor(data.theta, data.tau, data.dt, geom, hold="foh")
+    other = build_regressor(data.theta, data.tau, data.dt, RobotParams(), hold="foh")
+    assert not np.allclose(other.A[:, j], whole.A[:, j])
+    np.testing.assert_array_equal(np.delete(other.A, j, axis=1), np.delete(whole.A, j, axis=1))
+    np.testing.assert_array_equal(regression.stribeck_column(data.theta, data.dt, geom),
+                                  whole.A[:, j])
+    monkeypatch.setattr(regression, "CHUNK_SAMPLES", 700)      # 9 pieces of the 6000 rows
+    np.testing.assert_array_equal(regression.stribeck_column(data.theta, data.dt, geom),
+                                  build_regressor(data.theta, data.tau, data.dt, geom).A[:, j])
+
+
 def test_segments_are_capped_and_spread():
     dt, n = 0.01, 1_000_000
     w = np.ones((n, 4))
