@@ -55,6 +55,10 @@ random encoder zero per draw (QUANT_DRAWS draws), plus white noise for the pose
 segments (:func:`cluster_covariance`, Student's t with S - 1 degrees of freedom), which
 holds when the residuals are correlated within a segment (a mild model error, timing
 jitter, the integration error left on a noise-free log).
+
+Whether a parameter held in a fit is wanted by the data (the Stribeck torque at the Coulomb
+model's fit, docs/design.md §6.9) is judged by :func:`step_test`, one Gauss-Newton step
+with it freed, instead of a second fit.
 """
 
 from __future__ import annotations
@@ -897,10 +901,12 @@ def step_test(data: IdentData, geometry: RobotParams, oe: OEResult, free: str,
     Gauss-Newton step from ``oe``'s solution with ``free`` fitted too, and its 95 % interval.
 
     The step is the one-step estimator from the restricted fit (at which the other
-    parameters' gradient vanishes, so the step in ``free`` is its score test); its interval
-    is that of ``fit_output_error`` at that point, the wider of the nominal and the
-    cluster-robust one (docs/design.md §6.9). One batched evaluation on ``oe``'s segments,
-    channel weights, initial velocities and substeps.
+    parameters' gradient vanishes, so the step in ``free`` is its score test), bounded as
+    in :func:`fit_output_error`; its interval is that of :func:`fit_output_error`, the wider
+    of the nominal and the cluster-robust one, evaluated where the step ends (at the
+    restricted fit, whose residuals a real ``free`` inflates, it is far too wide;
+    docs/design.md §6.9). Two batched evaluations, on ``oe``'s segments, channel weights,
+    initial velocities (moved by the first evaluation's Gauss-Newton step) and substeps.
 
     Parameters
     ----------
