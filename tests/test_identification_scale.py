@@ -58,6 +58,24 @@ def test_chunked_rows_equal_whole_log_rows(short_frame, monkeypatch):
     np.testing.assert_allclose(pieces.b, whole.b, rtol=0, atol=1e-12 * np.abs(whole.b).max())
 
 
+def test_stribeck_column_alone_equals_that_of_the_rows(short_frame, monkeypatch):
+    """The fs column built alone for another Stribeck speed (the w_s profile and the
+    Stribeck model's rows, docs/design.md §6.9) is the rows' fs column for that speed, for a
+    short log and for one built in pieces; the other columns do not depend on w_s."""
+    data = from_frame(short_frame)
+    j = regression.PARAM_NAMES.index("fs")
+    geom = RobotParams().with_values({"w_s": 0.11})
+    whole = build_regressor(data.theta, data.tau, data.dt, geom, hold="foh")
+    other = build_regressor(data.theta, data.tau, data.dt, RobotParams(), hold="foh")
+    assert not np.allclose(other.A[:, j], whole.A[:, j])
+    np.testing.assert_array_equal(np.delete(other.A, j, axis=1), np.delete(whole.A, j, axis=1))
+    np.testing.assert_array_equal(regression.stribeck_column(data.theta, data.dt, geom),
+                                  whole.A[:, j])
+    monkeypatch.setattr(regression, "CHUNK_SAMPLES", 700)      # 9 pieces of the 6000 rows
+    np.testing.assert_array_equal(regression.stribeck_column(data.theta, data.dt, geom),
+                                  build_regressor(data.theta, data.tau, data.dt, geom).A[:, j])
+
+
 def test_segments_are_capped_and_spread():
     dt, n = 0.01, 1_000_000
     w = np.ones((n, 4))
@@ -96,3 +114,19 @@ def test_long_log_goes_through_with_bounded_memory(short_frame):
     # values are not those of one copy: this log tests the scale, not the accuracy)
     assert result.linear.rows == 3 * (result.fit_samples - 2 * (15 // 2))
     assert all(np.isfinite(p.value) for p in result.parameters.values())
+
+
+def test_progress_bar_counts_each_stage_once(capsys):
+    """A stage run again (the output error of a Stribeck model chosen by BIC after that of
+    the Coulomb model, docs/design.md §6.9) does not push the bar past its stages."""
+    from identification.identify import STAGES, _Progress
+
+    bar = _Progress(True)
+    counts = []
+    for i in (0, 1, 2, 1, 2, 3):
+        bar.stage(STAGES[i])
+        counts.append(bar.bar.n)
+    bar.finish()
+    bar.bar.close()
+    assert counts == [0, 1, 2, 2, 2, 3] and bar.bar.n == bar.bar.total == len(STAGES)
+    assert "identify: validation" in capsys.readouterr().err
