@@ -33,6 +33,7 @@ from plant_fmu.reference import (
     kinetic_energy,
     simulate,
     sinusoidal_inputs,
+    stick_and_go_inputs,
 )
 
 T = 0.1
@@ -52,14 +53,6 @@ def creep() -> np.ndarray:
     """(STEPS, 7): 0.05 N m per wheel, no disturbance."""
     u = np.zeros((STEPS, 7))
     u[:, :4] = 0.05
-    return u
-
-
-def stick_and_go() -> np.ndarray:
-    """(STEPS, 7): excitation seed 1 with torques below friction on [2, 6) s and [10, 14) s."""
-    u = sinusoidal_inputs(STEPS, T, 1)
-    for a, b in ((20, 60), (100, 140)):
-        u[a:b] = [0.05, -0.04, 0.06, 0.03, 0.0, 0.0, 0.0]
     return u
 
 
@@ -108,7 +101,7 @@ def main() -> None:
     start = dict(zip(("x0", "y0", "phi0", "vx0", "vy0", "vphi0"), STATE0[:6], strict=True))
     motions = {f"excitation seed {s}": sinusoidal_inputs(STEPS, T, s) for s in (1, 2, 3, 4)}
     motions["creep"] = creep()
-    motions["stick and go"] = stick_and_go()
+    motions["stick and go"] = stick_and_go_inputs(STEPS, T)
     p = RobotParams()
     with tempfile.TemporaryDirectory() as tmp:
         runner = Runner(tmp)

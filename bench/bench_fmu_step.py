@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import ctypes
 import math
-import re
 import tempfile
 import time
 from collections.abc import Callable
@@ -36,7 +35,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from plant_fmu.build import build_fmu
-from plant_fmu.instance import INPUTS, OUTPUTS, recording_callbacks
+from plant_fmu.instance import DOSTEP_COUNTS, INPUTS, OUTPUTS, recording_callbacks
 from plant_fmu.reference import PARAMETER
 
 T = 0.1
@@ -46,11 +45,6 @@ SETTINGS = {
     "default": {},
     "RK4 1 ms": {"rel_tol": 0.0, "h_max": 1e-3},
 }
-#: what doStep logs under logEvents (plant_fmu/src/fmi2_layer.c, fmi2DoStep)
-STATS = re.compile(r"(\d+) steps accepted \((\d+) Rosenbrock\), (\d+) rejected, "
-                   r"(\d+) evaluations, (\d+) Jacobians")
-
-
 def moving(k: int) -> list[float]:
     """Torques within 2 N m that keep the robot moving, small disturbances."""
     t = k * T
@@ -129,7 +123,8 @@ def _instance(md, unzip: str, motion: str, params: dict[str, float], vr: dict[st
 
 def _counts(messages: list[tuple[int, str, str]]) -> np.ndarray:
     """(n_doSteps, 5): accepted, Rosenbrock, rejected, evaluations, Jacobians per doStep."""
-    rows = [m.groups() for _s, _c, text in messages if (m := STATS.search(text))]
+    rows = [m.groups()[:5] for _s, _c, text in messages
+            if (m := DOSTEP_COUNTS.search(text))]
     return np.array(rows, dtype=float)
 
 

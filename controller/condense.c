@@ -23,9 +23,9 @@
 #define EXPORT __attribute__((visibility("default")))
 
 typedef struct {
-    /* sizes: theta (with its trailing 1), states, inputs, kept variables (inputs then
-       slacks), general rows, upper and lower bound slots (each a row of nk) */
-    int nth, nx, nd, nk, ngen, nup, nlow;
+    /* sizes: states, inputs, kept variables (inputs then slacks), general rows, upper and
+       lower bound slots (each a row of nk) */
+    int nx, nd, nk, ngen, nup, nlow;
     /* affine maps of theta (CSR over theta): b = [upper slots, lower slots, general
        right-hand sides, linear cost], g_rhs (nx, the state equalities' offset scaled by
        -1/D), qw (nw, the gradient in w at w = 0) */

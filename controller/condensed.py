@@ -40,7 +40,7 @@ REDUCED_COST_TOL = 1e-9
 
 KERNEL_CHECK_TOL = 1e-9
 """Largest relative difference between the kernel's QP and CVXPY's data accepted at
-construction (``CondensedQP.kernel_errors``; measured ~1e-15)."""
+construction (``CondensedQP.kernel_errors``; measured <= 5e-16)."""
 
 DAQP_EXIT_FLAGS = {
     2: "soft optimal", -1: "infeasible", -2: "cycling", -3: "unbounded",
@@ -188,8 +188,6 @@ class CondensedQP:
         qw_map = J.T @ (P @ Jt + q_map[:nz])  # theta -> gradient in w at w = 0
         # objective at w = 0: theta' cost_quad theta + cost_lin theta
         cost_quad = 0.5 * Jt.T @ P @ Jt + q_map[:nz].T @ Jt
-        self._cost_theta = np.flatnonzero(cost_quad.any(axis=0) | cost_quad.any(axis=1))
-        self._cost_quad = cost_quad[np.ix_(self._cost_theta, self._cost_theta)]
         cost_lin = q_map[nz]
 
         # inequalities A z + b >= 0, i.e. -A z <= b: in w, Cw w <= cw(theta)
@@ -277,7 +275,7 @@ class CondensedQP:
         # the kernel's struct: sizes, the constant matrices (CSR), the buffers
         self._n = (nx, nd, nk)
         self._keep: list[np.ndarray] = []  # every array the struct points to
-        kern = Kernel(nth=nth, nx=nx, nd=nd, nk=nk, ngen=ngen, nup=nu, nlow=nl,
+        kern = Kernel(nx=nx, nd=nd, nk=nk, ngen=ngen, nup=nu, nlow=nl,
                       ncq=cq_i.size, reduced_tol=REDUCED_COST_TOL)
 
         def point(name: str, array: np.ndarray) -> np.ndarray:
@@ -379,7 +377,8 @@ class CondensedQP:
         The fixed-slack QP and the whole QP, each at a random point ``k`` (slacks >= 0) mapped
         back by the kernel to ``w``: the dynamics' residual of CVXPY's equalities at ``w``;
         CVXPY's objective at ``w`` against the kernel's cost and against the condensed
-        quadratic (Hessian, gradient) relative to its value at ``k = 0``; CVXPY's general
+        quadratic (Hessian, gradient) relative to its value at ``k = 0``; the Hessian against
+        its transpose; CVXPY's general
         inequality rows against the condensed rows; the bounds against the slot maps.
 
         Parameters
@@ -432,6 +431,8 @@ class CondensedQP:
             errors[f"{name} cost"] = rel(cost, objective)
             errors[f"{name} Hessian, gradient"] = rel(
                 0.5 * free @ hess @ free + grad @ free, objective - objective0)
+            # the quadratic form sees only hess + hess', DAQP factors hess itself
+            errors[f"{name} Hessian symmetry"] = rel(hess, hess.T)
             errors[f"{name} general rows"] = rel(rows @ free - rhs, -res[general_rows])
         upper, lower = upper_map @ th, lower_map @ th
         errors["bounds"] = max(rel(self._bu[:nd], upper.min(0)[:nd]),

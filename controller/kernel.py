@@ -24,14 +24,15 @@ __all__ = ["Kernel", "Parameters", "load_kernel"]
 
 SOURCES = tuple(Path(__file__).resolve().parent / name
                 for name in ("condense.c", "parameters.c"))
-CFLAGS = ("-std=c11", "-O3", "-shared", "-fPIC", "-fvisibility=hidden", "-Wall", "-Wextra",
-          "-Werror")
+CFLAGS = ("-std=c11", "-O3", "-shared", "-fPIC", "-fvisibility=hidden")
+"""The build's flags (no -Werror: a newer compiler's new warning must not disable the fast
+path on a user's machine; the tests compile the sources with every warning an error)."""
 FUNCTIONS = ("mwmr_condense", "mwmr_accept", "mwmr_whole", "mwmr_whole_back",
              "mwmr_parameters")
 
 _INT = ctypes.c_int
 _PTR = ctypes.c_void_p
-_FIELDS = [(n, _INT) for n in ("nth", "nx", "nd", "nk", "ngen", "nup", "nlow")]
+_FIELDS = [(n, _INT) for n in ("nx", "nd", "nk", "ngen", "nup", "nlow")]
 _FIELDS += [(n, _PTR) for n in (
     "b_ptr", "b_col", "b_val", "g_ptr", "g_col", "g_val", "q_ptr", "q_col", "q_val",
     "s_ptr", "s_col", "s_tix", "s_base", "s_coef", "j_lo", "j_hi",
@@ -92,8 +93,9 @@ def load_kernel() -> ctypes.CDLL:
     Returns
     -------
     ctypes.CDLL
-        With :data:`FUNCTIONS`, each taking the address of a :class:`Kernel` and returning
-        an int (0 or 1, see ``condense.c``).
+        With :data:`FUNCTIONS`, each taking the address of a struct and returning an int:
+        ``mwmr_parameters`` a :class:`Parameters` (0, or -1 for a non-finite input), the
+        others a :class:`Kernel` (see ``condense.c``).
 
     Raises
     ------

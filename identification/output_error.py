@@ -230,7 +230,9 @@ class BodySimulator:
         """Time derivative of ``y`` (6, N) for torques ``tau`` (4, N) (flattened batch) and
         an optional yaw-rate disturbance ``fw`` (N,), which turns the body under the
         wheel-driven world velocity: ``udot += fw [u_y, -u_x]`` (the heading then turns at
-        ``vphi + fw``, see :meth:`simulate`)."""
+        ``vphi + fw``, see :meth:`simulate`). The ODE that :meth:`simulate`'s RK4 stages
+        integrate, composed of the same :meth:`_udot`, for the tests to check it against the
+        plant's equations."""
         u = y[0:3]
         out = np.empty_like(y)
         out[0:3] = self._udot(u, prm["minv"] * (self.dynamics.f0t_r @ tau), prm, fw)

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import atexit
+import multiprocessing.util
 import os
+import re
 import shutil
 from collections.abc import Sequence
 from ctypes import POINTER
@@ -28,6 +29,12 @@ INPUTS = ("tau1", "tau2", "tau3", "tau4", "fx", "fy", "fw")
 OUTPUTS = ("x", "y", "phi", "vx", "vy", "vphi", "w1", "w2", "w3", "w4",
            "theta1", "theta2", "theta3", "theta4")
 STATUS_ERROR = 3
+DOSTEP_COUNTS = re.compile(
+    r"(\d+) steps accepted \((\d+) Rosenbrock\), (\d+) rejected, (\d+) evaluations, "
+    r"(\d+) Jacobians, (\d+) switches; next ([A-Za-z-]+)")
+"""What doStep logs under the category logEvents (plant_fmu/src/fmi2_layer.c, fmi2DoStep):
+accepted steps, of them Rosenbrock, rejected, evaluations, Jacobians, method switches, the
+method of the next step."""
 
 
 def recording_callbacks(messages: list[tuple[int, str, str]]) -> fmi2CallbackFunctions:
@@ -79,16 +86,24 @@ class _Loaded:
 _LOADED: dict[tuple[str, int, int], _Loaded] = {}
 """By FMU file (path, modification time, size): what :func:`_loaded` unpacked."""
 
+_CLEANING: set[int] = set()
+"""The processes that registered :func:`_unload` for their exit."""
+
 
 def _loaded(fmu: Path) -> _Loaded:
     """The FMU ``fmu`` unpacked by this process, once: reading the model description,
-    extracting, loading the library and removing the folder again cost some 25 ms, more than
+    extracting, loading the library and removing the folder again cost 6-25 ms, as much as
     the FMU's 1600 steps of a 160 s run. A process forked from one that unpacked it unpacks
     its own (the parent removes its folder when it exits)."""
     st = os.stat(fmu)
     key = (os.path.realpath(fmu), st.st_mtime_ns, st.st_size)
     entry = _LOADED.get(key)
     if entry is None or entry.pid != os.getpid():
+        if os.getpid() not in _CLEANING:
+            # a multiprocessing finalizer: it runs at the interpreter's exit and also where
+            # a multiprocessing child (a local Dask worker) ends, which skips atexit
+            multiprocessing.util.Finalize(None, _unload, exitpriority=0)
+            _CLEANING.add(os.getpid())
         md = read_model_description(str(fmu))
         entry = _Loaded(md.guid, md.coSimulation.modelIdentifier,
                         {v.name: v.valueReference for v in md.modelVariables},
@@ -97,7 +112,6 @@ def _loaded(fmu: Path) -> _Loaded:
     return entry
 
 
-@atexit.register
 def _unload() -> None:
     """Unload the idle slaves' libraries and remove the folders this process extracted."""
     for entry in _LOADED.values():

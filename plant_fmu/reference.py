@@ -749,6 +749,21 @@ def sinusoidal_inputs(n: int, step: float, seed: int = 0) -> np.ndarray:
     return np.column_stack(tau + f)
 
 
+STICKING_INPUTS = (0.05, -0.04, 0.06, 0.03, 0.0, 0.0, 0.0)
+"""Torques below every wheel's Coulomb torque (fc = 0.09..0.12 N m) and no disturbance:
+the wheels come to stick, in the stiff zone of the friction (docs/design.md §3.3)."""
+
+
+def stick_and_go_inputs(n: int, step: float) -> np.ndarray:
+    """:func:`sinusoidal_inputs` of seed 1 with :data:`STICKING_INPUTS` on samples [20, 60)
+    and [100, 140): a run that creeps and moves again twice (``n`` >= 140 samples of
+    ``step``; the FMU's tests and accuracy benchmark drive it with this)."""
+    u = sinusoidal_inputs(n, step, 1)
+    for a, b in ((20, 60), (100, 140)):
+        u[a:b] = STICKING_INPUTS
+    return u
+
+
 def simulate_continuous(
     p: RobotParams,
     times: np.ndarray,

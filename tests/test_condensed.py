@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import pickle
+import subprocess
 
 import daqp
 import numpy as np
@@ -20,13 +21,13 @@ import pandas as pd
 import pytest
 from threadpoolctl import threadpool_limits
 
-from controller.kernel import load_kernel
+from controller.kernel import SOURCES, load_kernel
 from controller.model import disturbance_offset
 from controller.mpc import MPC
 from controller.names import PAPER_CONTROLLERS
 from controller.settings import MPCSettings
 from mwmr.master import run_scenario
-from plant_fmu.build import BuildError
+from plant_fmu.build import BuildError, find_compiler
 from plant_fmu.reference import RobotParams
 from scenarios.loader import load_scenario, scenario_path
 
@@ -177,8 +178,9 @@ def test_condensed_qp_on_arbitrary_parameters() -> None:
 
 
 def test_fast_path_survives_pickle() -> None:
-    # The condensed QP's buffers are views of each other (pickled one by one they would be
-    # independent arrays); a pickled MPC (sent to a Dask worker) must solve the same.
+    # The kernel's structs hold the addresses of the condensed QP's buffers (pickled as
+    # bytes they would point nowhere); a pickled MPC (sent to a Dask worker) must solve the
+    # same.
     fast = MPC(RobotParams(), MPCSettings(solver="DAQP"))
     x0 = np.array([1.0, 0.5, 0.3, 0.1, 0.0, 0.05])
     fast.solve(x0, np.tile(x0, (5, 1)), np.zeros(4))
@@ -191,10 +193,11 @@ def test_fast_path_survives_pickle() -> None:
     np.testing.assert_array_equal(sol.x_pred, expected.x_pred)
 
 
-def test_large_finite_inputs_are_not_reported_non_finite() -> None:
-    # The input check sums each input (cheap); a sum that overflows falls back to checking
-    # each entry, so finite inputs whose sum is inf are not called non-finite.
-    fast = MPC(RobotParams(), MPCSettings(solver="DAQP"))
+@pytest.mark.parametrize("solver", ["CLARABEL", "DAQP"])
+def test_large_finite_inputs_are_not_reported_non_finite(solver: str) -> None:
+    # The input check (Python's for CVXPY: sums of squares; the kernel's for DAQP: entry by
+    # entry) must not call finite inputs non-finite where their sum of squares overflows.
+    fast = MPC(RobotParams(), MPCSettings(solver=solver))
     x0 = np.array([1.0, 0.5, 0.3, 0.1, 0.0, 0.05])
     reference = np.tile(x0, (5, 1))
     reference[:, 0] = 1e308
@@ -317,7 +320,8 @@ def test_kernel_parameters_match_the_python_equations(discretization: str, step:
         d = disturbance_offset(float(x0[2]), f_hat, mpc.step)
         expected = [G, H, x0, mpc.tracked_reference(reference, d).T, u_prev[:, None],
                     np.tile(d[:, None], (1, 5))]
-        assert abs(complex(-v_xy * step, gyro * x0[5] * step)) < 0.1 or step == 0.1
+        # the closed form's branch: the series below |z| = 0.1 (T = 0.02), else not
+        assert (abs(complex(-v_xy * step, gyro * x0[5] * step)) < 0.1) == (step != 0.1)
         for view, value in zip(mpc.condensed.views, expected, strict=True):
             np.testing.assert_allclose(view, value, rtol=1e-12, atol=1e-12)
         if discretization == "zoh":
@@ -329,6 +333,14 @@ def test_kernel_parameters_match_the_python_equations(discretization: str, step:
         inputs[bad].flat[-1] = np.nan
         assert not mpc._fast.write(*inputs)
         np.testing.assert_array_equal(mpc.condensed.theta, before)
+
+
+def test_kernel_sources_compile_without_warnings(tmp_path) -> None:
+    """The kernel is built without -Werror on users' machines; here every warning fails."""
+    cmd = [*find_compiler(), "-std=c11", "-O2", "-fsyntax-only", "-Wall", "-Wextra", "-Werror",
+           "-Wpedantic", *map(str, SOURCES)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
 
 
 def test_kernel_build_errors_are_one_line(tmp_path, monkeypatch) -> None:

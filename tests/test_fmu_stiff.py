@@ -2,7 +2,7 @@
 
 While a wheel torque stays below its Coulomb torque the wheel sits in the steep zone of
 fc tanh(w / w_eps), whose slope fc / w_eps puts an eigenvalue near -1300 1/s: Dormand-Prince
-is held to ~2.5 ms steps by its stability limit there, so doStep switches to a Rosenbrock
+is held to ~3 ms steps by its stability limit there, so doStep switches to a Rosenbrock
 method with the analytic Jacobian of model.c (model_jacobian) and back when the stiffness is
 gone. These tests check that Jacobian against finite differences, the accuracy of runs that
 switch, that the switch really happens (the per-doStep counts doStep logs under logEvents), and
@@ -12,7 +12,6 @@ that the integrator's mode travels with the FMU state.
 from __future__ import annotations
 
 import ctypes
-import re
 import struct
 import subprocess
 
@@ -20,15 +19,12 @@ import numpy as np
 import pytest
 
 import plant_fmu.build as build
-from plant_fmu.reference import RobotParams, simulate
+from plant_fmu.instance import DOSTEP_COUNTS
+from plant_fmu.reference import STICKING_INPUTS, RobotParams, simulate, stick_and_go_inputs
 
 T = 0.1
 STATE0 = np.array([0.5, -0.2, 0.3, 0.4, -0.3, 0.6, 0.0, 0.0, 0.0, 0.0])
 START = dict(zip(["x0", "y0", "phi0", "vx0", "vy0", "vphi0"], STATE0[:6], strict=True))
-STATS = re.compile(r"(\d+) steps accepted \((\d+) Rosenbrock\), (\d+) rejected, (\d+) "
-                   r"evaluations, (\d+) Jacobians, (\d+) switches; next ([A-Za-z-]+)")
-#: below every wheel's Coulomb torque (fc = 0.09..0.12 N m): the wheels come to stick
-STICKING = [0.05, -0.04, 0.06, 0.03, 0.0, 0.0, 0.0]
 DENSE = slice(2, 6)   # phi, vx, vy, vphi: the states the derivatives depend on (model.h)
 
 
@@ -111,7 +107,7 @@ def _logged_plant(make_plant, name: str = "stiff"):
 
 def _stats(plant) -> list[tuple]:
     """Per doStep: (accepted, Rosenbrock, rejected, evaluations, Jacobians, switches, next)."""
-    rows = [m.groups() for _s, _c, text in plant.messages if (m := STATS.search(text))]
+    rows = [m.groups() for _s, _c, text in plant.messages if (m := DOSTEP_COUNTS.search(text))]
     return [(*map(int, r[:6]), r[6]) for r in rows]
 
 
@@ -136,9 +132,7 @@ def test_sticking_and_reversing_wheels_match_reference(make_plant, excitation, v
     torques below friction. The robot coasts to a creep in each (Rosenbrock), then moves
     again (Dormand-Prince): the pose stays within 1e-6 m of the tight reference (also with
     eq. (10) and the Stribeck term)."""
-    u = excitation(200, T, seed=1)
-    for a, b in ((20, 60), (100, 140)):
-        u[a:b] = STICKING
+    u = stick_and_go_inputs(200, T)
     p = RobotParams(model_variant=variant, **friction)
     plant = _logged_plant(make_plant)
     plant.initialize({**p.values(), **START})
@@ -182,7 +176,7 @@ def test_wheels_locked_by_huge_damping_step_implicitly(make_plant) -> None:
 def _to_creep(plant) -> None:
     """Run the moving robot into the creep: the integrator ends in its Rosenbrock mode."""
     plant.initialize(START)
-    plant.run(np.tile(STICKING, (40, 1)), T)
+    plant.run(np.tile(STICKING_INPUTS, (40, 1)), T)
     assert _stats(plant)[-1][6] == "Rosenbrock"
 
 
@@ -190,7 +184,7 @@ def test_roll_back_in_the_stiff_mode_is_bit_identical(make_plant, excitation) ->
     """A state saved while the Rosenbrock method runs restores that mode: a rerun that
     leaves the creep (switching back to Dormand-Prince) repeats bit for bit, in the same and
     in a fresh instance."""
-    u = np.vstack([np.tile(STICKING, (5, 1)), excitation(20, T, seed=2)])
+    u = np.vstack([np.tile(STICKING_INPUTS, (5, 1)), excitation(20, T, seed=2)])
     plant = _logged_plant(make_plant)
     _to_creep(plant)
     t0 = plant.time

@@ -65,26 +65,33 @@ def test_two_live_instances_are_independent(fmu_path):
 
 
 def test_the_extracted_folder_is_removed_at_exit_and_a_forked_child_unpacks_its_own(
-        fmu_path, tmp_path):
-    """The parent's folder outlives its forked child, which uses and removes its own."""
+        fmu_path):
+    """The parent's folder outlives its child, forked by multiprocessing as a local Dask
+    worker is (such a child ends without running atexit), which uses and removes its own."""
     script = textwrap.dedent(f"""
-        import os, sys
+        import multiprocessing, os
         from plant_fmu.instance import PlantInstance, _LOADED
-        PlantInstance({str(fmu_path)!r}, {{}}).close()
-        (parent,) = [e.unzipdir for e in _LOADED.values()]
-        pid = os.fork()
-        if pid == 0:
+
+        def child(queue):
             PlantInstance({str(fmu_path)!r}, {{}}).close()
-            mine = [e.unzipdir for e in _LOADED.values() if e.pid == os.getpid()]
-            print("child", *mine, flush=True)
-            sys.exit(0)  # runs the exit handlers
-        os.waitpid(pid, 0)
-        print("parent", parent, os.path.isdir(parent), flush=True)
+            queue.put([e.unzipdir for e in _LOADED.values() if e.pid == os.getpid()][0])
+
+        if __name__ == "__main__":
+            PlantInstance({str(fmu_path)!r}, {{}}).close()
+            (parent,) = [e.unzipdir for e in _LOADED.values()]
+            ctx = multiprocessing.get_context("fork")
+            queue = ctx.Queue()
+            proc = ctx.Process(target=child, args=(queue,))
+            proc.start()
+            mine = queue.get(timeout=30)
+            proc.join(30)
+            print(mine, os.path.exists(mine), parent, os.path.isdir(parent), flush=True)
     """)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          env=env, timeout=60, check=True).stdout.split()
-    child, parent = out[1], out[3]
+    child, child_left, parent, parent_kept = out
     assert child != parent
-    assert out[4] == "True"  # the child did not remove the parent's folder
-    assert not os.path.exists(child) and not os.path.exists(parent)
+    assert child_left == "False"  # the child removed its folder when it ended
+    assert parent_kept == "True"  # and left its parent's alone
+    assert not os.path.exists(parent)  # removed when the parent exited

@@ -77,6 +77,7 @@ typedef struct {
     int32_t stiff;      /* 0: Dormand-Prince 5(4); 1: the Rosenbrock method */
     int32_t n_stiff;    /* Dormand-Prince: steps found stiff, 0..STIFF_STEPS - 1 */
     int32_t n_calm;     /* steps in a row found not stiff, 0..CALM_STEPS */
+    int32_t pad;        /* 0: no padding bytes of undefined value in a snapshot */
     double h;           /* the step to try first (0: none yet) */
 } Stepper;
 
