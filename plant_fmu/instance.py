@@ -191,6 +191,8 @@ class PlantInstance:
         self.slave.exitInitializationMode()
 
     def _call(self, fn, *args) -> None:
+        if not self._instantiated:  # its slave may serve another instance now
+            raise PlantError(f"{fn.__name__}: the plant instance is closed")
         try:
             fn(*args)
         except FMICallException as exc:

@@ -10,6 +10,7 @@ import sys
 import textwrap
 
 import numpy as np
+import pytest
 
 from plant_fmu.instance import PlantError, PlantInstance
 from plant_fmu.reference import sinusoidal_inputs
@@ -36,6 +37,12 @@ def test_a_second_instance_reuses_the_slave_and_repeats_the_first_bit_for_bit(fm
     again = PlantInstance(fmu_path, {"m": 18.0})
     try:
         assert again.slave is slave
+        # the closed instance cannot drive the slave it gave away
+        with pytest.raises(PlantError, match="closed"):
+            plant.step([0.0] * 7, 0.0, 0.1)
+        with pytest.raises(PlantError, match="closed"):
+            plant.outputs()
+        assert again.outputs()[0] == 0.0
     finally:
         again.close()
     np.testing.assert_array_equal(_run(fmu_path, {"m": 18.0}), first)
