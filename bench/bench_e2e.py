@@ -1,7 +1,7 @@
 """End-to-end cost of the 160 s lemniscate per controller and MPC solve path (one process).
 
 Usage: python bench/bench_e2e.py [--repeat 3] [--solvers CLARABEL DAQP] [--controllers ...]
-[--clarabel-tol 1e-12]
+[--clarabel-tol 1e-12] [--set controller.discretization=zoh-closed]
 
 Per controller and ``controller.solver`` (CLARABEL, through CVXPY: the reference and anchor;
 DAQP: the condensed QP, docs/design.md §4.2a), medians over the repeats of: wall time,
@@ -118,6 +118,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--solvers", nargs="+", default=["CLARABEL", "DAQP"])
     ap.add_argument("--controllers", nargs="+", default=list(PAPER_CONTROLLERS))
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="scenario override for every run, e.g. "
+                    "controller.discretization=zoh-closed")
     ap.add_argument("--clarabel-tol", type=float, default=None,
                     help="solve CLARABEL at this gap and feasibility tolerance instead of its "
                     "defaults (1e-8), e.g. 1e-12: the reference to the rounding level")
@@ -132,7 +135,7 @@ def main() -> None:
     for name in args.controllers:
         for solver in args.solvers:
             scenario = load_scenario(scenario_path("lemniscate"),
-                                     [f"controller.solver={solver}"])
+                                     [*args.set, f"controller.solver={solver}"])
             rows = []
             for _ in range(args.repeat):
                 timer.reset()
