@@ -16,7 +16,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from plant_fmu.build import cache_dir, fmu_path
+from plant_fmu.build import BuildError, cache_dir, fmu_path
 from plant_fmu.files import write_atomic
 from plant_fmu.reference import RobotParams
 
@@ -98,8 +98,10 @@ def run_job(scenario_data: dict, controller: str, out_dir: str | None,
     -------
     dict
         ``metrics`` (None on a :class:`~mwmr.master.RunError`), ``log`` (the log
-        DataFrame with ``keep_log`` and no error, else None) and ``error`` (the message, or
-        None).
+        DataFrame with ``keep_log`` and no error, else None), ``error`` (the message, or
+        None) and ``fatal``: True when what the run needs cannot be built where it runs
+        (a :class:`~plant_fmu.build.BuildError`, such as no C compiler for the MPC kernel:
+        no job can run there, and :func:`run_many` ends with it).
     """
     from mwmr.master import RunError, run_scenario
     from scenarios.loader import Scenario
@@ -110,8 +112,11 @@ def run_job(scenario_data: dict, controller: str, out_dir: str | None,
         result = run_scenario(scenario, controller, Path(out_dir) if out_dir else None,
                               params=params, progress=False, fmu=path)
     except RunError as exc:
-        return {"metrics": None, "log": None, "error": str(exc)}
-    return {"metrics": result.metrics, "log": result.log if keep_log else None, "error": None}
+        return {"metrics": None, "log": None, "error": str(exc), "fatal": False}
+    except BuildError as exc:  # returned, not raised: Dask would log a traceback
+        return {"metrics": None, "log": None, "error": str(exc), "fatal": True}
+    return {"metrics": result.metrics, "log": result.log if keep_log else None, "error": None,
+            "fatal": False}
 
 
 CONNECT_TIMEOUT_S = 5
@@ -192,6 +197,9 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
     ------
     SchedulerError
         ``scheduler`` cannot be reached.
+    BuildError
+        A job could not build what it needs where it ran (``fatal``, see :func:`run_job`);
+        the results that arrived before it went to ``on_result``.
     """
     fmu = fmu_path()  # build once, before any worker needs it
     args = [(j.scenario.to_dict(), j.controller, str(j.out_dir) if j.out_dir else None,
@@ -200,6 +208,8 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
     results: list[dict | None] = [None] * len(jobs)
 
     def arrived(i: int, result: dict) -> None:
+        if result.get("fatal"):
+            raise BuildError(result["error"])
         results[i] = result
         if on_result is not None:
             on_result(i, result)

@@ -164,3 +164,26 @@ def test_a_forked_process_does_not_hold_the_run_folders_lock(tmp_path):
     finally:
         os.write(write, b"x")
         os.waitpid(pid, 0)
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_a_missing_compiler_ends_the_study_with_one_line(tmp_path, fmu_path, workers):
+    """The DAQP path's kernel cannot be built where the jobs run (no C compiler, the plant
+    FMU already built): the study ends at once with the build's line and exit 1, serially or
+    on Dask, with no traceback (a Dask worker would log one for a raised error)."""
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    (cache / fmu_path.name).write_bytes(fmu_path.read_bytes())
+    env = {**os.environ, "MWMR_CACHE": str(cache), "PATH": os.path.dirname(sys.executable),
+           "PYTHONPATH": os.pathsep.join(sys.path)}
+    env.pop("CC", None)
+    proc = subprocess.run(
+        [sys.executable, "-m", "mwmr.cli", "montecarlo", "lemniscate", "--trials", "2",
+         "--controllers", "etmpc", "--workers", workers, "--quiet", "--out",
+         str(tmp_path / "mc"), "--set", "simulation.duration=1",
+         "--set", "controller.solver=DAQP"],
+        capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        "mwmr: no C compiler found (looked for $CC, cc, gcc, clang): install gcc, e.g. "
+        "`apt install gcc`"]
