@@ -198,8 +198,8 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
     SchedulerError
         ``scheduler`` cannot be reached.
     BuildError
-        A job could not build what it needs where it ran (``fatal``, see :func:`run_job`);
-        the results that arrived before it went to ``on_result``.
+        A job could not build what it needs where it ran (``fatal``, see :func:`run_job`),
+        raised when every job has ended; the others' results went to ``on_result``.
     """
     fmu = fmu_path()  # build once, before any worker needs it
     args = [(j.scenario.to_dict(), j.controller, str(j.out_dir) if j.out_dir else None,
@@ -207,20 +207,29 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
     workers = workers or os.cpu_count() or 1
     results: list[dict | None] = [None] * len(jobs)
 
+    fatal: list[str] = []  # jobs that could not build what they need where they ran
+
     def arrived(i: int, result: dict) -> None:
         if result.get("fatal"):
-            raise BuildError(result["error"])
-        results[i] = result
-        if on_result is not None:
-            on_result(i, result)
+            fatal.append(result["error"])
+        else:
+            results[i] = result
+            if on_result is not None:
+                on_result(i, result)
         bar.update()
+
+    def finished() -> list[dict]:
+        # after every job (cancelling running ones would have the workers log it)
+        if fatal:
+            raise BuildError(fatal[0])
+        return results
 
     bar = tqdm(total=len(jobs), desc=desc, unit="run", disable=not progress)
     try:
         if scheduler is None and (workers == 1 or len(jobs) == 1):
             for i, a in enumerate(args):
                 arrived(i, task(*a[:4], str(fmu), a[4]))
-            return results
+            return finished()
         from dask.distributed import Client, KilledWorker, as_completed
 
         cluster = None
@@ -244,7 +253,7 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
                 except KilledWorker as exc:
                     result = _lost(exc)
                 arrived(futures[future], result)
-            return results
+            return finished()
         finally:
             client.close()
             if cluster is not None:
