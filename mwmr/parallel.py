@@ -8,6 +8,7 @@ execution give identical metrics.
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import sys
 from collections.abc import Callable
@@ -137,6 +138,47 @@ def _lost(exc: BaseException) -> dict:
                      f"job {allowed} times: distributed.scheduler.allowed-failures); {exc}"}
 
 
+_HELD: list[logging.Handler] = []
+"""The logging handlers whose locks :func:`_hold_log_handlers` holds across a fork."""
+
+
+def _hold_log_handlers() -> None:
+    """Before this process forks: take the lock of every logging handler, waiting for any
+    other thread's log write to end. A thread caught in the middle of one (a Dask event loop
+    logs from its own thread) leaves the stream's internal lock taken in the child, whose
+    first log line then waits forever: a forked worker hung so under pytest's log capture.
+    (In the child, logging renews the handlers' locks itself.)"""
+    known = logging.Logger.manager.loggerDict.copy().values()  # another thread may add one
+    loggers = [logging.getLogger(), *(lg for lg in known if isinstance(lg, logging.Logger))]
+    handlers = {id(h): h for logger in loggers for h in logger.handlers}
+    for handler in handlers.values():
+        handler.acquire()
+        _HELD.append(handler)
+
+
+def _release_log_handlers() -> None:
+    """After the fork, in this process: give the handlers' locks back."""
+    while _HELD:
+        _HELD.pop().release()
+
+
+def _forget_log_handlers() -> None:
+    """After the fork, in the child: logging has renewed the locks; forget the old hold."""
+    _HELD.clear()
+
+
+_FORK_GUARDED: list[bool] = []
+"""True once :func:`guard_forks` registered its hooks."""
+
+
+def guard_forks() -> None:
+    """Register (once per process) the at-fork hooks that keep log writes out of a fork."""
+    if not _FORK_GUARDED:
+        os.register_at_fork(before=_hold_log_handlers, after_in_parent=_release_log_handlers,
+                            after_in_child=_forget_log_handlers)
+        _FORK_GUARDED.append(True)
+
+
 def _local_cluster(workers: int):
     """A local Dask cluster of single-threaded worker processes (docs/design.md §5.5).
 
@@ -144,7 +186,8 @@ def _local_cluster(workers: int):
     simulation's modules are imported here, so they start with them: a spawned worker
     imports the numerical stack first, 2-5 s, as long as a dozen runs of a study. The
     workers' statistical profiler (a stack sample every 10 ms, for the dashboard, which no
-    one looks at here) is off.
+    one looks at here) is off. No thread is inside a log write when a worker is forked
+    (:func:`guard_forks`).
     """
     import dask
     from dask.distributed import LocalCluster
@@ -152,6 +195,8 @@ def _local_cluster(workers: int):
     import mwmr.master  # noqa: F401  (the task's modules, inherited by forked workers)
 
     method = "fork" if sys.platform == "linux" else "spawn"
+    if method == "fork":
+        guard_forks()
     with dask.config.set({"distributed.worker.multiprocessing-method": method,
                           "distributed.worker.profile.enabled": False}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,

@@ -187,3 +187,43 @@ def test_a_missing_compiler_ends_the_study_with_one_line(tmp_path, fmu_path, wor
     assert proc.stderr.strip().splitlines() == [
         "mwmr: no C compiler found (looked for $CC, cc, gcc, clang): install gcc, e.g. "
         "`apt install gcc`"]
+
+
+FORK_DURING_A_LOG_WRITE = """
+import logging, multiprocessing, threading, time
+from mwmr.parallel import guard_forks
+
+class SlowStream:  # a stream with its own lock, held through a slow write
+    def __init__(self):
+        self.lock = threading.Lock()
+    def write(self, text):
+        with self.lock:
+            time.sleep(0.5)
+    def flush(self):
+        with self.lock:
+            pass
+
+log = logging.getLogger("slow")
+log.addHandler(logging.StreamHandler(SlowStream()))
+log.propagate = False
+guard_forks()
+threading.Thread(target=log.warning, args=("thread",)).start()
+time.sleep(0.1)  # that thread is inside the write now
+child = multiprocessing.get_context("fork").Process(target=log.warning, args=("child",))
+child.start()
+child.join(10)
+print("hung" if child.is_alive() else f"exit {child.exitcode}")
+if child.is_alive():
+    child.kill()
+"""
+
+
+def test_a_worker_forked_during_another_threads_log_write_does_not_hang():
+    """A local Dask worker is forked while the client's event loop may be logging from its
+    own thread; the child would inherit the stream's lock taken and hang on its first log
+    line (it did once in CI, under pytest's log capture). guard_forks makes the fork wait
+    for the write; without it this child hangs."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.run([sys.executable, "-c", FORK_DURING_A_LOG_WRITE], capture_output=True,
+                          text=True, env=env, timeout=60)
+    assert proc.stdout.split() == ["exit", "0"], proc.stdout + proc.stderr
