@@ -897,6 +897,18 @@ def _half_widths(cov: np.ndarray, cov_rob: np.ndarray, n_seg: int
     return half_nom, np.maximum(half_nom, half_rob)
 
 
+def _box(values: np.ndarray, fit_mask: np.ndarray
+         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lower and upper bounds of the fitted parameters (>= 0; ``w_s`` within W_S_BOUNDS)
+    and their scales for ``least_squares`` (their magnitude in ``values``, at least
+    TYPICAL_SCALE)."""
+    names = np.array(OE_NAMES)
+    typical = np.array([TYPICAL_SCALE.get(n, 1e-2) for n in OE_NAMES])
+    lower = np.where(names == "w_s", W_S_BOUNDS[0], 0.0)[fit_mask]
+    upper = np.where(names == "w_s", W_S_BOUNDS[1], np.inf)[fit_mask]
+    return lower, upper, np.maximum(np.abs(values), typical)[fit_mask]
+
+
 def step_test(data: IdentData, geometry: RobotParams, oe: OEResult, free: str,
               fw: np.ndarray | None = None) -> tuple[float, tuple[float, float]]:
     """Whether the data want parameter ``free``, held in the output-error fit ``oe``: one
@@ -937,14 +949,11 @@ def step_test(data: IdentData, geometry: RobotParams, oe: OEResult, free: str,
         values[w_s] = geometry.w_s
     fit_mask = oe.fitted.copy()
     fit_mask[j] = True
-    typical = np.array([TYPICAL_SCALE.get(n, 1e-2) for n in OE_NAMES])
+    lower, upper, phys_scale = _box(values, fit_mask)
     sigma = np.array([oe.sigma[c] for c in CHANNELS])
     prob = _Problem(data, geometry, values, fit_mask, oe.segment_index[:, 0],
-                    oe.segment_samples, oe.n_substeps, u0=oe.u0.T,
-                    phys_scale=np.maximum(np.abs(values), typical)[fit_mask],
+                    oe.segment_samples, oe.n_substeps, u0=oe.u0.T, phys_scale=phys_scale,
                     inv_sigma=1.0 / sigma, fw=fw, hold=oe.hold)
-    lower = np.where(np.array(OE_NAMES) == "w_s", W_S_BOUNDS[0], 0.0)[fit_mask]
-    upper = np.where(np.array(OE_NAMES) == "w_s", W_S_BOUNDS[1], np.inf)[fit_mask]
     z = values[fit_mask]
     r, jac = prob.evaluate(z)
     z = np.clip(z + np.linalg.lstsq(jac, -r, rcond=None)[0], lower, upper)
@@ -994,16 +1003,13 @@ def fit_output_error(data: IdentData, geometry: RobotParams, start: Mapping[str,
     start = {"w_s": geometry.w_s, **start}
     values0 = np.array([float(start[n]) for n in OE_NAMES])
     fit_mask = np.array([n in fitted for n in OE_NAMES])
-    lower = np.where(np.array(OE_NAMES) == "w_s", W_S_BOUNDS[0], 0.0)[fit_mask]
-    upper = np.where(np.array(OE_NAMES) == "w_s", W_S_BOUNDS[1], np.inf)[fit_mask]
+    lower, upper, phys_scale = _box(values0, fit_mask)
     n_sub = substeps(data.dt, dict(zip(OE_NAMES, values0, strict=True)), geometry)
     window = sg_window(data.dt)
     w_sg = sg(data.theta, data.dt, window, 1)
     u_sg = w_sg @ body_jacobian(geometry.r, geometry.a).T
     starts, seg_len, pieces = segment_starts(w_sg, data.dt, segment_s)
     n_seg = len(starts)
-    typical = np.array([TYPICAL_SCALE.get(n, 1e-2) for n in OE_NAMES])
-    phys_scale = np.maximum(np.abs(values0), typical)[fit_mask]
     noise = np.concatenate([noise_std(data.theta, window), noise_std(data.pose, window)])
     # first fit on the encoders alone: the pose may drift with a disturbance the wheels do
     # not feel, and must not pull the first estimate; it enters with the weight of its own

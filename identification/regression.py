@@ -40,7 +40,7 @@ confounded with; a parameter whose 95 % interval is wider than its value is flag
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -146,24 +146,36 @@ def build_regressor(theta: np.ndarray, tau: np.ndarray, dt: float, geometry: Rob
     n, half = len(theta), window // 2
     if n <= CHUNK_SAMPLES + 4 * half:
         return _rows(theta, tau, dt, geometry, window, fine, fw, hold)
-    samples = np.arange(half, n - half)
-    A = np.empty((len(samples), 3, len(PARAM_NAMES)))
-    rhs = np.empty((len(samples), 3))
-    for s0, s1, a, b in _pieces(n, half):
+
+    def rows_of(a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
         reg = _rows(theta[a:b], tau[a:b], dt, geometry, window, fine,
                     None if fw is None else fw[a:b], hold)
-        keep = (reg.samples + a >= s0) & (reg.samples + a < s1)
-        A[s0 - half: s1 - half] = reg.A.reshape(-1, 3, len(PARAM_NAMES))[keep]
-        rhs[s0 - half: s1 - half] = reg.b.reshape(-1, 3)[keep]
-    return Regressor(A=A.reshape(-1, len(PARAM_NAMES)), b=rhs.reshape(-1), samples=samples)
+        return reg.A.reshape(-1, 3, len(PARAM_NAMES)), reg.b.reshape(-1, 3)
+
+    A, rhs = _in_pieces(n, half, rows_of)
+    return Regressor(A=A.reshape(-1, len(PARAM_NAMES)), b=rhs.reshape(-1),
+                     samples=np.arange(half, n - half))
 
 
-def _pieces(n: int, half: int) -> list[tuple[int, int, int, int]]:
-    """The pieces of a long log (:func:`build_regressor`): rows ``s0 .. s1 - 1`` built from
-    samples ``a .. b - 1``, the rows extended by two half windows on each side."""
-    return [(s0, min(s0 + CHUNK_SAMPLES, n - half), max(0, s0 - 2 * half),
-             min(n, min(s0 + CHUNK_SAMPLES, n - half) + 2 * half))
-            for s0 in range(half, n - half, CHUNK_SAMPLES)]
+def _in_pieces(n: int, half: int, rows_of: Callable[[int, int], tuple[np.ndarray, ...]]
+               ) -> tuple[np.ndarray, ...]:
+    """Per-sample arrays of the samples ``half .. n - half - 1`` of a long log, built a
+    piece of CHUNK_SAMPLES at a time (:func:`build_regressor`).
+
+    ``rows_of(a, b)`` gives the arrays (first axis: samples ``a + half .. b - half - 1``)
+    built from the samples ``a .. b - 1``; each piece is extended by two half windows on
+    each side, so the rows kept use only derivative estimates from its interior.
+    """
+    outs: tuple[np.ndarray, ...] = ()
+    for s0 in range(half, n - half, CHUNK_SAMPLES):
+        s1 = min(s0 + CHUNK_SAMPLES, n - half)
+        a, b = max(0, s0 - 2 * half), min(n, s1 + 2 * half)
+        pieces = rows_of(a, b)
+        if not outs:
+            outs = tuple(np.empty((n - 2 * half, *p.shape[1:])) for p in pieces)
+        for out, piece in zip(outs, pieces, strict=True):
+            out[s0 - half: s1 - half] = piece[s0 - a - half: s1 - a - half]
+    return outs
 
 
 def stribeck_column(theta: np.ndarray, dt: float, geometry: RobotParams,
@@ -198,10 +210,8 @@ def stribeck_column(theta: np.ndarray, dt: float, geometry: RobotParams,
     n, half = len(theta), window // 2
     if n <= CHUNK_SAMPLES + 4 * half:
         return _stribeck_rows(theta, dt, geometry, window, fine).reshape(-1)
-    col = np.empty((n - 2 * half, 3))
-    for s0, s1, a, b in _pieces(n, half):
-        piece = _stribeck_rows(theta[a:b], dt, geometry, window, fine)
-        col[s0 - half: s1 - half] = piece[s0 - a - half: s1 - a - half]
+    (col,) = _in_pieces(n, half, lambda a, b: (
+        _stribeck_rows(theta[a:b], dt, geometry, window, fine),))
     return col.reshape(-1)
 
 

@@ -7,6 +7,7 @@ execution give identical metrics.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import os
@@ -167,16 +168,11 @@ def _forget_log_handlers() -> None:
     _HELD.clear()
 
 
-_FORK_GUARDED: list[bool] = []
-"""True once :func:`guard_forks` registered its hooks."""
-
-
+@functools.cache
 def guard_forks() -> None:
     """Register (once per process) the at-fork hooks that keep log writes out of a fork."""
-    if not _FORK_GUARDED:
-        os.register_at_fork(before=_hold_log_handlers, after_in_parent=_release_log_handlers,
-                            after_in_child=_forget_log_handlers)
-        _FORK_GUARDED.append(True)
+    os.register_at_fork(before=_hold_log_handlers, after_in_parent=_release_log_handlers,
+                        after_in_child=_forget_log_handlers)
 
 
 def _local_cluster(workers: int):

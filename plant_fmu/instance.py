@@ -86,9 +86,6 @@ class _Loaded:
 _LOADED: dict[tuple[str, int, int], _Loaded] = {}
 """By FMU file (path, modification time, size): what :func:`_loaded` unpacked."""
 
-_CLEANING: set[int] = set()
-"""The processes that registered :func:`_unload` for their exit."""
-
 
 def _loaded(fmu: Path) -> _Loaded:
     """The FMU ``fmu`` unpacked by this process, once: reading the model description,
@@ -99,11 +96,10 @@ def _loaded(fmu: Path) -> _Loaded:
     key = (os.path.realpath(fmu), st.st_mtime_ns, st.st_size)
     entry = _LOADED.get(key)
     if entry is None or entry.pid != os.getpid():
-        if os.getpid() not in _CLEANING:
+        if not any(e.pid == os.getpid() for e in _LOADED.values()):  # this process' first
             # a multiprocessing finalizer: it runs at the interpreter's exit and also where
             # a multiprocessing child (a local Dask worker) ends, which skips atexit
             multiprocessing.util.Finalize(None, _unload, exitpriority=0)
-            _CLEANING.add(os.getpid())
         md = read_model_description(str(fmu))
         entry = _Loaded(md.guid, md.coSimulation.modelIdentifier,
                         {v.name: v.valueReference for v in md.modelVariables},

@@ -96,6 +96,13 @@ class Plant:
             out.append(self.get(names))
         return np.array(out)
 
+    def restore(self, blob: bytes, time: float) -> None:
+        """Set the FMU state serialized in ``blob`` (taken at ``time``) into this instance."""
+        state = self.fmu.deSerializeFMUstate(blob)
+        self.fmu.setFMUstate(state)
+        self.fmu.freeFMUstate(state)
+        self.time = time
+
     def errors(self) -> list[str]:
         return [m for status, _cat, m in self.messages if status >= 3]
 

@@ -61,12 +61,9 @@ def test_serialized_state_restores_bit_identically(make_plant, u) -> None:
     # ... and into a fresh instance (parameters travel with the state)
     other = make_plant("other")
     other.initialize()
-    moved = other.fmu.deSerializeFMUstate(blob)
-    other.fmu.setFMUstate(moved)
-    other.time = t15
+    other.restore(blob, t15)
     assert other.fmu.getReal([other.info.vr["m"]]) == [25.0]
     assert _bits(other.run(u[15:], T, other.OUTPUT_NAMES)) == _bits(first)
-    other.fmu.freeFMUstate(moved)
 
 
 def test_restored_integrator_step_is_checked(make_plant) -> None:

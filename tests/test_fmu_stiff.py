@@ -200,11 +200,8 @@ def test_roll_back_in_the_stiff_mode_is_bit_identical(make_plant, excitation) ->
 
     other = make_plant("other")
     other.initialize()
-    moved = other.fmu.deSerializeFMUstate(blob)
-    other.fmu.setFMUstate(moved)
-    other.time = t0
+    other.restore(blob, t0)
     assert other.run(u, T, other.OUTPUT_NAMES).tobytes() == first.tobytes()
-    other.fmu.freeFMUstate(moved)
 
 
 @pytest.mark.parametrize(("offset", "value"), [(-24, 2), (-24, -1), (-20, 15), (-16, 7)])
