@@ -26,6 +26,11 @@ import cmath
 import numpy as np
 import scipy.linalg
 
+try:  # scipy's own Pade steps of expm (docs/design.md §4.1); expm itself if they moved
+    from scipy.linalg._matfuncs_expm import pade_UV_calc, pick_pade_structure
+except ImportError:  # pragma: no cover - depends on the installed scipy
+    pade_UV_calc = pick_pade_structure = None
+
 from plant_fmu.reference import (
     RobotParams,
     gyro_coefficient,
@@ -56,8 +61,12 @@ def input_matrix(phi: float, p: RobotParams) -> np.ndarray:
     Newton-Euler equivalent of the paper's ``r F+(phi) M^-1`` (they agree exactly,
     docs/design.md §2.2).
     """
-    F = wheel_matrix(phi, p.a)
-    return (F.T / p.r) / np.diag(mass_matrix(p))[:, None]
+    return _input_matrix(phi, p, np.diag(mass_matrix(p))[:, None])
+
+
+def _input_matrix(phi: float, p: RobotParams, mass: np.ndarray) -> np.ndarray:
+    """:func:`input_matrix` with ``mass = diag(Mq)[:, None]`` given (3, 1)."""
+    return (wheel_matrix(phi, p.a).T / p.r) / mass
 
 
 def viscous_matrix(p: RobotParams) -> np.ndarray:
@@ -169,7 +178,8 @@ class DiscreteModel:
     (docs/design.md §4.1).
 
     ``"euler"`` and ``"zoh"``: ``discretize(*linearize(x0, p), T, method)`` bit for bit
-    (tests/test_mpc.py), with ``A`` and ``B`` assembled from cached blocks. ``"zoh-closed"``:
+    (tests/test_mpc.py), with ``A`` and ``B`` assembled from cached blocks (``"zoh"``: scipy's
+    Pade steps of ``expm`` called directly, :meth:`_zoh`). ``"zoh-closed"``:
     the exact ZOH in closed form, equal to ``"zoh"`` to rounding (1e-15), without a matrix
     exponential. The matrices depend on ``phi0`` and ``vphi0`` only:
 
@@ -207,6 +217,9 @@ class DiscreteModel:
         self.method = method
         self._viscous = viscous_matrix(p)
         self._c = gyro_coefficient(p)
+        self._mass = np.diag(mass_matrix(p))[:, None]
+        self._augmented0 = np.zeros((N_X + N_U, N_X + N_U))
+        self._augmented0[:N_X, :N_X] = self.T * self.linearized(0.0, 0.0)[0]
         v = np.diag(self._viscous)  # V is diagonal (viscous_matrix)
         self._v_xy = float(v[0])
         b0 = input_matrix(0.0, p)
@@ -237,13 +250,46 @@ class DiscreteModel:
         """``(A, B)`` of :func:`linearize` at heading ``phi`` and yaw rate ``vphi``."""
         A = np.zeros((N_X, N_X))
         A[0:3, 3:6] = np.eye(3)
-        A[3:6, 3:6] = -(self._c * vphi * _GYRO_S + self._viscous)
+        A[3:6, 3:6] = self._velocity_block(vphi)
         B = np.zeros((N_X, N_U))
-        B[3:6, :] = input_matrix(phi, self.p)
+        B[3:6, :] = _input_matrix(phi, self.p, self._mass)
         return A, B
+
+    def _velocity_block(self, vphi: float) -> np.ndarray:
+        """``A[3:6, 3:6] = -(c vphi S + V)`` of eq. (13), (3, 3)."""
+        return -(self._c * vphi * _GYRO_S + self._viscous)
+
+    def _zoh(self, phi: float, vphi: float) -> tuple[np.ndarray, np.ndarray]:
+        """``"zoh"``: :func:`discretize`'s ``expm(T [[A, B], [0, 0]])`` bit for bit.
+
+        The augmented matrix is not triangular when its entry ``T A[4, 3] = T c vphi`` is not
+        zero; there scipy's ``expm`` is its Pade steps (``pick_pade_structure``,
+        ``pade_UV_calc``: choose the order and scaling, evaluate, then square), called here
+        on the same work array without ``expm``'s per-call checks (tests/test_mpc.py compares
+        every case bit for bit).
+        Triangular matrices take ``expm``'s own triangular branch.
+        """
+        work = np.empty((5, N_X + N_U, N_X + N_U))  # expm's layout: the matrix, then its powers
+        tm = work[0]
+        tm[:] = self._augmented0  # T [[A, B], [0, 0]] at vphi = 0 without B
+        tm[3:6, 3:6] = self.T * self._velocity_block(vphi)
+        tm[3:6, N_X:] = self.T * _input_matrix(phi, self.p, self._mass)
+        if pick_pade_structure is None or tm[4, 3] == 0.0:
+            E = scipy.linalg.expm(tm)
+        else:
+            order, squarings = pick_pade_structure(work)
+            if order < 0 or pade_UV_calc(work, order) != 0:
+                E = scipy.linalg.expm(tm)  # not reached for this 10 x 10: expm raises
+            else:
+                E = work[0]
+                for _ in range(squarings):
+                    E = E @ E
+        return E[:N_X, :N_X], E[:N_X, N_X:]
 
     def __call__(self, phi: float, vphi: float) -> tuple[np.ndarray, np.ndarray]:
         """``(G, H)``, (6, 6) and (6, 4), at heading ``phi`` and yaw rate ``vphi``."""
+        if self.method == "zoh":
+            return self._zoh(phi, vphi)
         if self.method != "zoh-closed":
             return discretize(*self.linearized(phi, vphi), self.T, self.method)
         T = self.T

@@ -104,6 +104,20 @@ def test_zoh_matches_expm_of_augmented_matrix() -> None:
         discretize(A, B, T, "tustin")
 
 
+def test_zoh_model_is_expm_also_with_scaling_and_squaring() -> None:
+    # DiscreteModel's "zoh" calls scipy's Pade steps itself (controller/model.py); at long
+    # sampling times expm scales and squares (3 squarings at T = 7 s) and at c vphi = 0 the
+    # augmented matrix is triangular (expm's own branch): all bit for bit as discretize.
+    rng = np.random.default_rng(7)
+    for T_long in (0.5, 2.0, 7.0):
+        model = DiscreteModel(RobotParams(), T_long, "zoh")
+        for k, x in enumerate(rng.normal(size=(30, 6)) * [1.0, 1.0, 5.0, 1.0, 1.0, 4.0]):
+            x[5] = (0.0, -0.0, 1e3 * x[5])[k % 3] if k % 2 else x[5]
+            G, H = model(x[2], x[5])
+            G2, H2 = discretize(*linearize(x, RobotParams()), T_long, "zoh")
+            assert np.array_equal(G, G2) and np.array_equal(H, H2)
+
+
 @pytest.mark.parametrize("variant", [0, 1])
 def test_discrete_model_is_the_reference_discretization(variant: int) -> None:
     # What MPC.solve uses: "euler" and "zoh" are linearize + discretize bit for bit, and
