@@ -278,12 +278,13 @@ class DiscreteModel:
             E = scipy.linalg.expm(tm)
         else:
             order, squarings = pick_pade_structure(work)
-            if order < 0 or pade_UV_calc(work, order) != 0:
-                E = scipy.linalg.expm(tm)  # not reached for this 10 x 10: expm raises
-            else:
-                E = work[0]
-                for _ in range(squarings):
-                    E = E @ E
+            info = pade_UV_calc(work, order) if order >= 0 else order
+            if info != 0:  # what expm raises on: a failed allocation or LAPACK call
+                raise MemoryError(f"DiscreteModel: scipy's matrix exponential failed "
+                                  f"(error code {info})")
+            E = work[0]
+            for _ in range(squarings):
+                E = E @ E
         return E[:N_X, :N_X], E[:N_X, N_X:]
 
     def __call__(self, phi: float, vphi: float) -> tuple[np.ndarray, np.ndarray]:
