@@ -121,6 +121,43 @@ def run_job(scenario_data: dict, controller: str, out_dir: str | None,
             "fatal": False}
 
 
+MAX_CHUNK = 8
+"""The most jobs one Dask task runs (:func:`chunks`)."""
+
+
+def chunks(n: int, workers: int) -> list[range]:
+    """Consecutive ranges of ``n`` jobs, one Dask task each (docs/design.md §5.5).
+
+    Guided self-scheduling: each range takes a quarter of a worker's share of the jobs not
+    yet assigned (``(n - start) // (4 workers)``, at least 1, at most :data:`MAX_CHUNK`), so
+    the tasks shrink to single jobs at the end and the workers finish together, while Dask's
+    cost per task is paid 42 times for 180 jobs on two workers instead of 180 times.
+
+    Parameters
+    ----------
+    n : int
+        Number of jobs.
+    workers : int
+        Worker threads that run them.
+
+    Returns
+    -------
+    list of range
+        Consecutive, covering ``range(n)``.
+    """
+    out, start = [], 0
+    while start < n:
+        size = min(MAX_CHUNK, max(1, (n - start) // (4 * workers)))
+        out.append(range(start, start + size))
+        start += size
+    return out
+
+
+def _run_chunk(task: Callable[..., dict], args: list[tuple], plant: PlantFMU) -> list[dict]:
+    """The Dask task: ``task`` on each job's arguments (see :func:`run_many`), in order."""
+    return [task(*a[:4], plant, a[4]) for a in args]
+
+
 CONNECT_TIMEOUT_S = 5
 """How long to try reaching a ``--scheduler`` before giving up [s]."""
 
@@ -222,7 +259,8 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
         Label of the progress bar.
     on_result : callable, optional
         Called as ``on_result(i, result)`` in this process as soon as job ``i``'s result
-        arrives (in the order they finish), so a caller can write it at once.
+        arrives (in the order they finish; on Dask with the other jobs of its task,
+        :func:`chunks`), so a caller can write it at once.
     task : callable, optional
         What each job runs, with :func:`run_job`'s arguments and result (the extension point
         for a different kind of run; default :func:`run_job`).
@@ -286,14 +324,28 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
             # The FMU's bytes go with each job (41 kB): a job depends on nothing a worker
             # holds, so a worker that dies loses no other job's inputs.
             plant = PlantFMU.read(fmu)
-            futures = {client.submit(task, *a[:4], plant, a[4], pure=False): i
-                       for i, a in enumerate(args)}
-            for future in as_completed(futures):
+
+            def submit(part: range):
+                future = client.submit(_run_chunk, task, [args[i] for i in part], plant,
+                                       pure=False)
+                futures[future] = part
+                return future
+
+            futures: dict[object, range] = {}
+            threads = sum(client.nthreads().values()) or 1
+            pending = as_completed([submit(part) for part in chunks(len(args), threads)])
+            for future in pending:
+                part = futures.pop(future)
                 try:
-                    result = future.result()
+                    results_of_part = future.result()
                 except KilledWorker as exc:
-                    result = _lost(exc)
-                arrived(futures[future], result)
+                    if len(part) > 1:  # find the job that kills its worker: one per task
+                        for i in part:
+                            pending.add(submit(range(i, i + 1)))
+                        continue
+                    results_of_part = [_lost(exc)]
+                for i, result in zip(part, results_of_part, strict=True):
+                    arrived(i, result)
             return finished()
         finally:
             client.close()

@@ -20,7 +20,7 @@ import pytest
 
 from mwmr.cli import main
 from mwmr.montecarlo import montecarlo
-from mwmr.parallel import Job, run_job, run_many
+from mwmr.parallel import MAX_CHUNK, Job, chunks, run_job, run_many
 from scenarios import load_scenario
 
 cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers get kill_mpc itself
@@ -88,6 +88,37 @@ def test_a_job_that_keeps_killing_its_worker_fails_alone(tmp_path):
     assert "allowed-failures" in results[1]["error"]
     for good in (results[0], results[2]):
         assert good["error"] is None and good["metrics"]["steps"] == 10
+
+
+def test_a_task_of_several_jobs_that_kills_its_worker_is_split_into_single_jobs(tmp_path):
+    # 16 jobs on 2 workers: the first Dask task runs jobs 0 and 1 (chunks). When job 1 has
+    # killed its worker, the task is split into one task per job: job 0 runs again on its
+    # own and succeeds; job 1 fails alone. With allowed-failures 0 a job that Dask had
+    # queued on the dying worker fails with it (Dask's own rule, also for single jobs).
+    scenario = load_scenario("lemniscate", ["simulation.duration=1"])
+    jobs = [Job(scenario, "smo-hetmpc"), Job(scenario, "mpc"),
+            *[Job(scenario, "hetmpc")] * 14]
+    assert chunks(len(jobs), 2)[0] == range(2)
+    seen = []
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        results = run_many(jobs, workers=2, progress=False,
+                           on_result=lambda i, r: seen.append(i), task=kill_mpc)
+    assert sorted(seen) == list(range(16))
+    assert results[1]["metrics"] is None and "its worker died 1 time(s)" in results[1]["error"]
+    assert results[0]["error"] is None and results[0]["metrics"]["steps"] == 10
+    for other in results[2:]:
+        assert (other["error"] is None and other["metrics"]["steps"] == 10
+                or "its worker died 1 time(s)" in other["error"])
+
+
+def test_chunks_cover_the_jobs_and_shrink_to_single_jobs():
+    for n, workers in ((1, 2), (16, 2), (180, 2), (180, 1), (1000, 8)):
+        parts = chunks(n, workers)
+        assert [i for part in parts for i in part] == list(range(n))
+        sizes = [len(part) for part in parts]
+        assert sizes == sorted(sizes, reverse=True) and sizes[-1] == 1
+        assert max(sizes) <= MAX_CHUNK
+    assert len(chunks(180, 2)) == 42  # Dask's cost per task paid 42 times, not 180
 
 
 def test_every_trial_failing_still_gives_a_summary_and_a_figure(tmp_path, capsys):
