@@ -7,12 +7,13 @@ execution give identical metrics.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import logging
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -212,15 +213,18 @@ def guard_forks() -> None:
                         after_in_child=_forget_log_handlers)
 
 
-def _local_cluster(workers: int):
-    """A local Dask cluster of single-threaded worker processes (docs/design.md §5.5).
+@contextlib.contextmanager
+def _local_cluster(workers: int) -> Iterator[object]:
+    """A local Dask cluster of single-threaded worker processes (docs/design.md §5.5), open
+    for the ``with`` block.
 
     Where the platform forks (Linux), the workers are forked from this process after the
     simulation's modules are imported here, so they start with them: a spawned worker
-    imports the numerical stack first, 2-5 s, as long as a dozen runs of a study. The
-    workers' statistical profiler (a stack sample every 10 ms, for the dashboard, which no
-    one looks at here) is off. No thread is inside a log write when a worker is forked
-    (:func:`guard_forks`).
+    imports the numerical stack first, 2-5 s, as long as a dozen runs of a study. So is a
+    worker that its nanny restarts after it died (the setting holds while the cluster is
+    open). The workers' statistical profiler (a stack sample every 10 ms, for the dashboard,
+    which no one looks at here) is off. No thread is inside a log write when a worker is
+    forked (:func:`guard_forks`).
     """
     import dask
     from dask.distributed import LocalCluster
@@ -231,9 +235,10 @@ def _local_cluster(workers: int):
     if method == "fork":
         guard_forks()
     with dask.config.set({"distributed.worker.multiprocessing-method": method,
-                          "distributed.worker.profile.enabled": False}):
-        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                            dashboard_address=":0")
+                          "distributed.worker.profile.enabled": False}), \
+            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                         dashboard_address=":0") as cluster:
+        yield cluster
 
 
 def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None = None,
@@ -311,16 +316,15 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
             return finished()
         from dask.distributed import Client, KilledWorker, as_completed
 
-        cluster = None
-        if scheduler is None:
-            cluster = _local_cluster(min(workers, len(jobs)))
-        try:
-            client = Client(scheduler or cluster, timeout=CONNECT_TIMEOUT_S)
-        except (OSError, TimeoutError) as exc:
-            if cluster is not None:
-                cluster.close()
-            raise SchedulerError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
-        try:
+        with contextlib.ExitStack() as stack:
+            if scheduler is None:
+                scheduler = stack.enter_context(_local_cluster(min(workers, len(jobs))))
+            try:
+                client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+            except (OSError, TimeoutError) as exc:
+                raise SchedulerError(f"--scheduler {scheduler}: cannot connect "
+                                     f"({exc})") from None
+            stack.callback(client.close)  # before the cluster's
             # The FMU's bytes go with each job (41 kB): a job depends on nothing a worker
             # holds, so a worker that dies loses no other job's inputs.
             plant = PlantFMU.read(fmu)
@@ -347,9 +351,5 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
                 for i, result in zip(part, results_of_part, strict=True):
                     arrived(i, result)
             return finished()
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
     finally:
         bar.close()

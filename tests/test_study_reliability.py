@@ -163,12 +163,15 @@ def _imported() -> bool:
 @pytest.mark.skipif(sys.platform != "linux", reason="workers are forked on Linux only")
 def test_local_workers_start_with_the_simulation_imported():
     """Local workers are forked after the simulation's modules are imported (a spawned one
-    imports them first, seconds per worker): before any task they have them."""
+    imports them first, seconds per worker): before any task they have them, also when
+    their nannies have restarted them (as after a worker's death)."""
     from dask.distributed import Client
 
     from mwmr.parallel import _local_cluster
 
     with _local_cluster(2) as cluster, Client(cluster) as client:
+        assert all(client.run(_imported).values())
+        client.restart()
         assert all(client.run(_imported).values())
 
 
