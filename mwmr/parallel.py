@@ -213,6 +213,17 @@ def guard_forks() -> None:
                         after_in_child=_forget_log_handlers)
 
 
+LOCAL_CLUSTER_INTERVALS = {
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+}
+"""The local cluster's periodic checks, less often than Dask's defaults (20 ms, 100 ms,
+500 ms): the event-loop watchdog, the memory monitors (no worker of a study nears its
+memory limit between two checks) and the dashboard's system monitor. 0.55 s less CPU in a
+30 x 6 study (docs/design.md §5.5)."""
+
+
 @contextlib.contextmanager
 def _local_cluster(workers: int) -> Iterator[object]:
     """A local Dask cluster of single-threaded worker processes (docs/design.md §5.5), open
@@ -223,7 +234,8 @@ def _local_cluster(workers: int) -> Iterator[object]:
     imports the numerical stack first, 2-5 s, as long as a dozen runs of a study. So is a
     worker that its nanny restarts after it died (the setting holds while the cluster is
     open). The workers' statistical profiler (a stack sample every 10 ms, for the dashboard,
-    which no one looks at here) is off. No thread is inside a log write when a worker is
+    which no one looks at here) is off; the periodic checks run less often
+    (:data:`LOCAL_CLUSTER_INTERVALS`). No thread is inside a log write when a worker is
     forked (:func:`guard_forks`).
     """
     import dask
@@ -235,7 +247,8 @@ def _local_cluster(workers: int) -> Iterator[object]:
     if method == "fork":
         guard_forks()
     with dask.config.set({"distributed.worker.multiprocessing-method": method,
-                          "distributed.worker.profile.enabled": False}), \
+                          "distributed.worker.profile.enabled": False,
+                          **LOCAL_CLUSTER_INTERVALS}), \
             LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                          dashboard_address=":0") as cluster:
         yield cluster

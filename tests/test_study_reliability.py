@@ -169,10 +169,17 @@ def test_local_workers_start_with_the_simulation_imported():
 
     from mwmr.parallel import _local_cluster
 
+    from mwmr.parallel import LOCAL_CLUSTER_INTERVALS
+
+    def intervals() -> dict:
+        return {key: dask.config.get(key) for key in LOCAL_CLUSTER_INTERVALS}
+
     with _local_cluster(2) as cluster, Client(cluster) as client:
         assert all(client.run(_imported).values())
         client.restart()
         assert all(client.run(_imported).values())
+        # the workers run their periodic checks at the cluster's intervals
+        assert list(client.run(intervals).values()) == [LOCAL_CLUSTER_INTERVALS] * 2
 
 
 def test_a_forked_process_does_not_hold_the_run_folders_lock(tmp_path):
