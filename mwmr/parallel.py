@@ -330,10 +330,9 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
         from dask.distributed import Client, KilledWorker, as_completed
 
         with contextlib.ExitStack() as stack:
-            if scheduler is None:
-                scheduler = stack.enter_context(_local_cluster(min(workers, len(jobs))))
+            target = scheduler or stack.enter_context(_local_cluster(min(workers, len(jobs))))
             try:
-                client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+                client = Client(target, timeout=CONNECT_TIMEOUT_S)
             except (OSError, TimeoutError) as exc:
                 raise SchedulerError(f"--scheduler {scheduler}: cannot connect "
                                      f"({exc})") from None

@@ -167,9 +167,7 @@ def test_local_workers_start_with_the_simulation_imported():
     their nannies have restarted them (as after a worker's death)."""
     from dask.distributed import Client
 
-    from mwmr.parallel import _local_cluster
-
-    from mwmr.parallel import LOCAL_CLUSTER_INTERVALS
+    from mwmr.parallel import LOCAL_CLUSTER_INTERVALS, _local_cluster
 
     def intervals() -> dict:
         return {key: dask.config.get(key) for key in LOCAL_CLUSTER_INTERVALS}
