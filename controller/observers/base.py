@@ -45,13 +45,33 @@ __all__ = [
     "Gain",
     "GainOrZero",
     "ObserverDiverged",
+    "substep_fractions",
     "wrap_angle",
 ]
 
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
-    """Angle(s) mapped to ``[-pi, pi)``."""
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+    """Angle(s) mapped to ``[-pi, pi)``.
+
+    A float (``numpy.float64`` too) is wrapped by float arithmetic, an array by numpy's: the
+    same IEEE operations (Python's ``%`` and numpy's ``remainder`` both take C's ``fmod``
+    and shift a result of the divisor's opposite sign by the divisor), so the same numbers,
+    without numpy's per-call cost on one angle (called per update).
+    """
+    if isinstance(angle, float):
+        return (angle + math.pi) % _TWO_PI - math.pi
+    return (np.asarray(angle) + np.pi) % _TWO_PI - np.pi
+
+
+_TWO_PI = 2.0 * math.pi
+
+
+def substep_fractions(substeps: int) -> list[tuple[float, float]]:
+    """``(j / n, j / n + 1 / (2 n))`` for the sub-steps ``j = 0..n-1`` of one update: the
+    fractions of the interval at a sub-step's start (where the measured pose is taken on the
+    straight line) and at its midpoint (the feed-forward's heading), see the module
+    docstring; computed once per observer, not per update."""
+    return [(j / substeps, j / substeps + 0.5 / substeps) for j in range(substeps)]
 
 
 class ObserverDiverged(RuntimeError):
@@ -148,7 +168,7 @@ class DisturbanceObserver(ABC):
         z_new = self._check_vector("pose", pose, 3)
         w = self._check_vector("wheel_speed", wheel_speed, 4)
         dt = float(dt)
-        if not (np.isfinite(dt) and dt > 0.0):
+        if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
         z_prev = self._z
         z_new[2] = z_prev[2] + wrap_angle(z_new[2] - z_prev[2])  # unwrap the heading
@@ -180,7 +200,7 @@ class DisturbanceObserver(ABC):
 
     def _check_health(self, f_hat: np.ndarray) -> None:
         internal = self._internal_state()
-        if f_hat @ f_hat + internal @ internal <= self.divergence_limit**2:
+        if f_hat.dot(f_hat) + internal.dot(internal) <= self.divergence_limit**2:
             return  # every entry finite and within the limit (NaN fails the comparison)
         values = np.concatenate([np.ravel(f_hat), np.ravel(internal)])
         if not np.all(np.isfinite(values)):
@@ -194,10 +214,15 @@ class DisturbanceObserver(ABC):
         raise ObserverDiverged(self.name, message, values, self.updates)
 
     def _check_vector(self, name: str, value: np.ndarray, size: int) -> np.ndarray:
-        v = np.array(value, dtype=float).reshape(-1)
-        if v.size != size:
-            raise ValueError(f"{self.name} observer: {name} must have {size} entries, "
-                             f"got shape {np.shape(value)}")
-        if not math.isfinite(v @ v) and not np.isfinite(v).all():  # the dot: a fast test
+        """``value`` as a new float vector of ``size`` entries, all finite, else ValueError.
+        (Called twice per update: the common case, a flat finite vector, costs two numpy
+        calls; a sum that overflows only takes the exact test.)"""
+        v = np.array(value, dtype=float)
+        if v.shape != (size,):
+            v = v.reshape(-1)
+            if v.size != size:
+                raise ValueError(f"{self.name} observer: {name} must have {size} entries, "
+                                 f"got shape {np.shape(value)}")
+        if not math.isfinite(sum(v.tolist())) and not np.isfinite(v).all():
             raise ValueError(f"{self.name} observer: non-finite {name} {v}")
         return v

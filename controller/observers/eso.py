@@ -27,7 +27,7 @@ from pydantic import Field
 from controller.settings import Positive, PositiveInt
 from plant_fmu.reference import RobotParams
 
-from .base import DisturbanceObserver
+from .base import DisturbanceObserver, substep_fractions
 
 __all__ = ["ExtendedStateObserver"]
 
@@ -53,33 +53,33 @@ class ExtendedStateObserver(DisturbanceObserver):
         s = self.Settings(bandwidth=bandwidth, substeps=substeps)
         self.bandwidth = s.bandwidth
         self.substeps = s.substeps
-        self.z_hat = np.zeros(3)  # estimated pose
-        self.d_hat = np.zeros(3)  # estimated world-frame disturbance D f
-        self.error = np.zeros(3)  # z - z_hat at the last sample
+        self._fractions = substep_fractions(self.substeps)
+        self._reset(np.zeros(3))
 
     def _reset(self, z: np.ndarray) -> None:
-        self.z_hat = z.copy()
-        self.d_hat = np.zeros(3)
-        self.error = np.zeros(3)
+        self.z_hat = z.copy()  # estimated pose
+        #: ``[z - z_hat, d_hat]`` at the last sample, checked for divergence; ``error`` and
+        #: ``d_hat`` (the estimated world-frame disturbance D f) are its halves
+        self._internal = np.zeros(6)
+        self.error, self.d_hat = self._internal[:3], self._internal[3:]
 
     def _update(self, z_prev: np.ndarray, z_new: np.ndarray, w: np.ndarray,
                 dt: float) -> np.ndarray:
-        n = self.substeps
-        h = dt / n
+        h = dt / self.substeps
         w0 = self.bandwidth
         gain_z, gain_d = 2.0 * w0, w0 * w0
         ux, uy, uw = self._body_velocity(w).tolist()  # J_r w, body frame
         x0, y0, phi0 = z_prev.tolist()
-        dx, dy, dphi = (z_new - z_prev).tolist()
+        x1, y1, phi1 = z_new.tolist()
+        dx, dy, dphi = x1 - x0, y1 - y0, phi1 - phi0
         zx, zy, zphi = self.z_hat.tolist()
         ddx, ddy, ddphi = self.d_hat.tolist()
         cos, sin = math.cos, math.sin
         # per sub-step j: the error to the measured pose on the straight line at j / n, the
         # feed-forward R(phi) J_r w at the sub-step's midpoint heading, then both equations
         # of the module docstring per axis, in floats (as the SMO's, see there)
-        for j in range(n):
-            a = j / n
-            mid = phi0 + (a + 0.5 / n) * dphi
+        for a, a_mid in self._fractions:
+            mid = phi0 + a_mid * dphi
             c, s = cos(mid), sin(mid)
             ex, ey, ephi = x0 + a * dx - zx, y0 + a * dy - zy, phi0 + a * dphi - zphi
             zx += h * (c * ux - s * uy + ddx + gain_z * ex)
@@ -88,10 +88,11 @@ class ExtendedStateObserver(DisturbanceObserver):
             ddx += h * (gain_d * ex)
             ddy += h * (gain_d * ey)
             ddphi += h * (gain_d * ephi)
-        self.z_hat, self.d_hat = np.array([zx, zy, zphi]), np.array([ddx, ddy, ddphi])
-        self.error = z_new - self.z_hat
-        c, s = cos(z_new[2]), sin(z_new[2])  # f_hat = R(phi)^T d_hat
+        self.z_hat = np.array([zx, zy, zphi])
+        self._internal = np.array([x1 - zx, y1 - zy, phi1 - zphi, ddx, ddy, ddphi])
+        self.error, self.d_hat = self._internal[:3], self._internal[3:]
+        c, s = cos(phi1), sin(phi1)  # f_hat = R(phi)^T d_hat
         return np.array([c * ddx + s * ddy, c * ddy - s * ddx, ddphi])
 
     def _internal_state(self) -> np.ndarray:
-        return np.concatenate([self.error, self.d_hat])
+        return self._internal

@@ -40,7 +40,7 @@ from pydantic import Field
 from controller.settings import PositiveInt
 from plant_fmu.reference import RobotParams
 
-from .base import DisturbanceObserver, Gain, GainOrZero
+from .base import DisturbanceObserver, Gain, GainOrZero, substep_fractions
 
 __all__ = ["SlidingModeObserver"]
 
@@ -72,6 +72,7 @@ class SlidingModeObserver(DisturbanceObserver):
         self.substeps = s.substeps
         self._gains = list(zip(s.k1, s.k2, s.k3, strict=True))  # per component, floats
         self.exponent_limit = float(exponent_limit)
+        self._fractions = substep_fractions(self.substeps)
         self.z_hat = np.zeros(3)  # estimated pose (eq. 28), heading continuous
         self.s = np.zeros(3)  # sliding variable at the last sample (eq. 27)
         self._warned = False
@@ -106,31 +107,33 @@ class SlidingModeObserver(DisturbanceObserver):
                 f"SMO sub-step h = {dt / self.substeps:g} s gives K1 K2 h = "
                 f"{self.step_gain(dt, self.s):.2f} >= 1: the discrete observer oscillates "
                 "(>= 2: unstable); use more substeps", RuntimeWarning, stacklevel=3)
-        n = self.substeps
-        h = dt / n
+        h = dt / self.substeps
         ux, uy, uw = self._body_velocity(w).tolist()  # J_r w, body frame
         x0, y0, phi0 = z_prev.tolist()
-        dx, dy, dphi = (z_new - z_prev).tolist()
+        x1, y1, phi1 = z_new.tolist()
+        dx, dy, dphi = x1 - x0, y1 - y0, phi1 - phi0
         zx, zy, zphi = self.z_hat.tolist()
         (k1x, k2x, k3x), (k1y, k2y, k3y), (k1p, k2p, k3p) = self._gains
         limit = self.exponent_limit
-        cos, sin = math.cos, math.sin
+        cos, sin, reaching = math.cos, math.sin, _reaching
         # per sub-step j: the measured pose on the straight line at j / n (eq. 27), the
         # feed-forward R(phi) J_r w (eq. 26) at the heading of the sub-step's midpoint,
         # then eq. (28) per component; in floats (numpy per 3-vector costs more than the
         # arithmetic)
-        for j in range(n):
-            a = j / n
-            mid = phi0 + (a + 0.5 / n) * dphi
+        for a, a_mid in self._fractions:
+            mid = phi0 + a_mid * dphi
             c, s = cos(mid), sin(mid)
-            zx += h * (c * ux - s * uy + _reaching(k1x, k2x, k3x, x0 + a * dx - zx, limit))
-            zy += h * (s * ux + c * uy + _reaching(k1y, k2y, k3y, y0 + a * dy - zy, limit))
-            zphi += h * (uw + _reaching(k1p, k2p, k3p, phi0 + a * dphi - zphi, limit))
+            zx += h * (c * ux - s * uy + reaching(k1x, k2x, k3x, x0 + a * dx - zx, limit))
+            zy += h * (s * ux + c * uy + reaching(k1y, k2y, k3y, y0 + a * dy - zy, limit))
+            zphi += h * (uw + reaching(k1p, k2p, k3p, phi0 + a * dphi - zphi, limit))
+        sx, sy, sphi = x1 - zx, y1 - zy, phi1 - zphi  # eq. (27) at t
         self.z_hat = np.array([zx, zy, zphi])
-        self.s = z_new - self.z_hat
-        # eq. (31): D^-1 = R(phi)^T with the measured heading at t
-        ix, iy, ip = self.injection(self.s).tolist()
-        c, s = cos(z_new[2]), sin(z_new[2])
+        self.s = np.array([sx, sy, sphi])
+        # eq. (31): D^-1 = R(phi)^T with the measured heading at t; the injection of eq. (28)
+        ix = reaching(k1x, k2x, k3x, sx, limit)
+        iy = reaching(k1y, k2y, k3y, sy, limit)
+        ip = reaching(k1p, k2p, k3p, sphi, limit)
+        c, s = cos(phi1), sin(phi1)
         return np.array([c * ix + s * iy, c * iy - s * ix, ip])
 
     def _internal_state(self) -> np.ndarray:
