@@ -14,6 +14,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -26,9 +27,8 @@ from controller.triggers import TriggerPolicy, build_trigger
 from plant_fmu.reference import RobotParams, body_jacobian
 
 
-@dataclass(frozen=True)
-class Measurement:
-    """What the sensors report at one sample.
+class Measurement(NamedTuple):
+    """What the sensors report at one sample (immutable; a named tuple, built every step).
 
     pose: measured [x, y, phi] (with noise when the scenario asks); theta: measured wheel
     angles (quantized by the encoders); wheel_speed: wheel speeds for state feedback [rad/s];
@@ -162,6 +162,8 @@ class TrackingController:
         self.step_size = step
         self.torque_limit = torque_limit
         self.horizon = mpc.settings.horizon
+        #: reference rows a step reads: now, the horizon and a longer interval's
+        self._ahead = max(self.horizon, trigger.max_interval) + 1
         self.continuation = continuation if continuation is not None else Hold(mpc)
         self.qp_failures = 0
         self.qp_attempts = 0
@@ -220,28 +222,28 @@ class TrackingController:
             and the disturbance estimate used.
         """
         self._update_observer(k, measurement)
-        x = np.empty(6)
-        x[0:3] = measurement.pose
-        # wheel-driven world velocity v = R(phi) J_r w (eq. 1 and 3), the rotation in floats
-        ux, uy, x[5] = (self._j_r @ measurement.wheel_speed).tolist()
-        c, s = math.cos(x[2]), math.sin(x[2])
-        x[3], x[4] = c * ux - s * uy, s * ux + c * uy
-        ahead = max(self.horizon, self.trigger.max_interval) + 1
-        error = x - self._grid.rows(k, ahead)[0]
+        # x = [pose, v], v = R(phi) J_r w the wheel-driven world velocity (eq. 1 and 3), the
+        # rotation in floats
+        ux, uy, vphi = (self._j_r @ measurement.wheel_speed).tolist()
+        px, py, phi = measurement.pose.tolist()
+        c, s = math.cos(phi), math.sin(phi)
+        x = np.array([px, py, phi, c * ux - s * uy, s * ux + c * uy, vphi])
+        error = x - self._grid.rows(k, self._ahead)[0]
         index = k - self._sequence_start
         prediction_error = None
         if self._predicted is not None and index < len(self._predicted):
             prediction_error = x - self._predicted[index]
-        result = StepResult(tau=np.zeros(4), f_hat=self._f_hat.copy())
+        triggered = qp_failed = False
+        solve_ms = None
         if self.trigger.decide(k, error, prediction_error):
-            result.triggered = True
+            triggered = True
             future = self._grid.rows(k + 1, self.horizon)
             c0 = time.process_time()
             solution = self.mpc.solve(x, future, self._u_prev, self._f_hat)
             self.solve_cpu_s += time.process_time() - c0
             self.qp_attempts += 1
             self.last_qp_status = solution.status
-            result.solve_ms = solution.solve_ms
+            solve_ms = solution.solve_ms
             if solution.ok:
                 self._sequence, self._predicted = solution.u, solution.x_pred
                 self._sequence_start = k
@@ -249,9 +251,9 @@ class TrackingController:
                     longer = self._grid.rows(k + 1, self.trigger.max_interval)
                     self._predicted = self.continuation.begin(solution, longer)
             else:
-                result.qp_failed = True
+                qp_failed = True
                 self.qp_failures += 1
-        index = k - self._sequence_start
+            index = k - self._sequence_start
         if self._sequence is not None and index < len(self._sequence):
             u = self._sequence[index]
         elif self._sequence is not None and index < self.trigger.max_interval:
@@ -260,8 +262,9 @@ class TrackingController:
             u = self._u_prev  # nothing stored is left: hold
         self._u_prev = u
         tau = u + self._friction.feedforward(measurement.wheel_speed)
-        result.tau = np.minimum(np.maximum(tau, -self.torque_limit), self.torque_limit)
-        return result
+        tau = np.minimum(np.maximum(tau, -self.torque_limit), self.torque_limit)
+        # the estimate is replaced, never changed in place, by the next update: shared
+        return StepResult(tau, triggered, qp_failed, solve_ms, self._f_hat)
 
 
 class OpenLoopController:

@@ -95,6 +95,7 @@ class TriggerPolicy(ABC):
         self.max_interval = self.horizon if max_interval is None else int(max_interval)
         self.norm = _norm(norm)
         self.components = components
+        self._size = _COMPONENTS[components]  # entries the norm sees
         #: the validated thresholds (:class:`Settings` of the subclass)
         self.settings = self.Settings(**thresholds)
         self.last_solve: int | None = None
@@ -120,14 +121,18 @@ class TriggerPolicy(ABC):
     def measure(self, vector: np.ndarray) -> float:
         """``||vector||_p`` over the selected components (first 3 for "pose", all 6 for
         "full"); the input is a 6-state vector (a 3-vector is accepted for "pose")."""
-        v = np.asarray(vector, dtype=float).reshape(-1)
-        n = _COMPONENTS[self.components]
-        if v.size not in (6, n):
-            raise ValueError(f"expected a 6-state error vector, got shape {np.shape(vector)}")
-        v = v[:n]
+        v = np.asarray(vector, dtype=float)
+        if v.ndim != 1:
+            v = v.reshape(-1)
+        n = self._size
+        if v.size != n:
+            if v.size != 6:
+                raise ValueError(f"expected a 6-state error vector, got shape "
+                                 f"{np.shape(vector)}")
+            v = v[:n]
         # numpy.linalg.norm's own operations for these orders, without its dispatch
         if self.norm == 2.0:
-            value = math.sqrt(v @ v)
+            value = math.sqrt(v.dot(v))
         elif self.norm == 1.0:
             value = float(np.abs(v).sum())
         else:

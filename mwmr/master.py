@@ -182,6 +182,8 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
     times = np.arange(steps) * sim.step
     disturbance = scenario.disturbance.evaluate(times)
     pose_ref = scenario.reference.evaluate(times)
+    # per step the log row and the FMU inputs take these as floats: converted at once
+    disturbance_rows, pose_ref_rows = disturbance.tolist(), pose_ref.tolist()
     cpu = 0.0
     delay = scenario.controller.delay_steps
     pending = deque([np.zeros(4)] * delay)  # torques computed, not yet applied (the delay)
@@ -210,18 +212,20 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
                     res = ctrl.step(k, meas)
                     cpu += time.process_time() - c0
                     pending.append(res.tau)
-                    tau = pending.popleft()
-                    values = np.concatenate([
-                        meas.pose, outputs[3:6], pose_ref[k], tau, meas.wheel_speed,
-                        meas.theta, disturbance[k], res.f_hat, outputs[0:3]]).tolist()
+                    tau = pending.popleft().tolist()
+                    sensed = outputs.tolist()
+                    f_k = disturbance_rows[k]
                     rows.write([
-                        f"{times[k]:.10g}", float_fields(values[:-3]),
+                        f"{times[k]:.10g}",
+                        float_fields(meas.pose.tolist() + sensed[3:6] + pose_ref_rows[k] + tau
+                                     + meas.wheel_speed.tolist() + meas.theta.tolist() + f_k
+                                     + res.f_hat.tolist()),
                         "1" if res.triggered else "0", "1" if res.qp_failed else "0",
                         "" if res.solve_ms is None else f"{res.solve_ms:.4f}",
-                        float_fields(values[-3:]),
+                        float_fields(sensed[0:3]),
                     ])
                     try:
-                        plant.step([*tau, *disturbance[k]], times[k], sim.step)
+                        plant.step(tau + f_k, times[k], sim.step)
                     except PlantError as exc:
                         failure = f"FMU error at t = {times[k]:g} s: {exc}"
                         break

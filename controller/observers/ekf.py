@@ -4,7 +4,9 @@ State ``x = [x, y, phi, fx, fy, fw]`` (6,): world-frame pose and body-frame dist
 of eq. (23-24).  Built on ``filterpy.kalman.ExtendedKalmanFilter`` through its extension points: the
 filter's ``predict_x`` is overridden with the nonlinear propagation below (filterpy's own
 ``predict`` then propagates the covariance with the Jacobian ``F``), and ``update`` is
-filterpy's with an angle-wrapping residual.
+filterpy's for this measurement (its equations and their operations, without the per-call
+generality that cost most of a step, see :meth:`PoseDisturbanceEKF.update`) with an
+angle-wrapping residual.
 
 Process model over one interval ``dt`` with the average wheel speeds ``w`` (eq. 24, midpoint
 rotation):
@@ -29,10 +31,13 @@ does not stiffen the start).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
+import scipy.linalg
 from filterpy.kalman import ExtendedKalmanFilter
+from numpy import dot
 from pydantic import Field, TypeAdapter
 
 from controller.settings import NonNegative, Positive, Vector
@@ -48,6 +53,8 @@ F_PRIOR_STD = 0.3
 POSE_NOISE_FLOOR = 1e-4
 
 _H = np.hstack([np.eye(3), np.zeros((3, 3))])
+_HT = _H.T
+_EYE6 = np.eye(6)
 _POSE_STD = TypeAdapter(Vector(Positive, 3))
 
 
@@ -71,7 +78,8 @@ def encoder_pose_noise(params: RobotParams, quantum: float) -> np.ndarray:
 
 
 class PoseDisturbanceEKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the nonlinear prediction of this module (``predict_x``).
+    """filterpy's EKF with the nonlinear prediction of this module (``predict_x``) and the
+    update of its pose measurement (``update``).
 
     transition: ``(x, w, dt) -> (x', F)``, the propagation and its Jacobian at ``x``;
     :meth:`predict` takes ``u = (w, dt)``. The posterior covariance is kept symmetric.
@@ -87,9 +95,31 @@ class PoseDisturbanceEKF(ExtendedKalmanFilter):
         w, dt = u
         self.x, self.F = self.transition(np.asarray(self.x, dtype=float).reshape(-1), w, dt)
 
-    def update(self, z: np.ndarray, **kwargs) -> None:
-        """filterpy's update, then ``P`` made exactly symmetric."""
-        super().update(z, **kwargs)
+    def update(self, z: np.ndarray) -> None:
+        """The measurement update with the pose ``z``, then ``P`` made exactly symmetric.
+
+        filterpy's ``ExtendedKalmanFilter.update`` (1.4.5) for ``H = [I 0]``, ``h(x) = x[:3]``,
+        ``R = self.R`` and :func:`pose_residual`: the same equations in the same operations
+        (``S = H P H' + R``, ``K = P H' S^-1``, ``x += K y``, Joseph form
+        ``P = (I - K H) P (I - K H)' + K R K'``) and the same attributes set, without what
+        its generality costs per call (half the EKF's step): the Jacobian and ``h(x)`` passed
+        as functions, the scalar-``R`` and scalar-``z`` cases, a deep copy of ``z``, and
+        ``scipy.linalg.inv``'s finiteness check, which would raise ValueError out of the
+        observer; a non-finite ``S`` now gives a non-finite state, reported as a divergence
+        (:class:`~controller.observers.base.ObserverDiverged`) like any other.
+        """
+        PHT = dot(self.P, _HT)
+        self.S = dot(_H, PHT) + self.R
+        self.SI = scipy.linalg.inv(self.S, check_finite=False)
+        self.K = PHT.dot(self.SI)
+        self.y = pose_residual(z, self.x[:3])
+        self.x = self.x + dot(self.K, self.y)
+        I_KH = self._I - dot(self.K, _H)
+        self.P = dot(I_KH, self.P).dot(I_KH.T) + dot(self.K, self.R).dot(self.K.T)
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
+        self.z = np.array(z)
+        self.x_post = self.x.copy()
+        self.P_post = self.P.copy()
         self.P = 0.5 * (self.P + self.P.T)
 
 
@@ -134,6 +164,7 @@ class EKFObserver(DisturbanceObserver):
         #: measurement noise covariance R = diag(pose_std^2)
         self.R_meas = np.diag(std**2)
         self.ekf = PoseDisturbanceEKF(self.transition)
+        self._noise: tuple[float, np.ndarray] | None = None  # (dt, Q) of the last update
         self._reset(np.zeros(3))
 
     def _reset(self, z: np.ndarray) -> None:
@@ -145,18 +176,19 @@ class EKFObserver(DisturbanceObserver):
     def transition(self, x: np.ndarray, w: np.ndarray, dt: float
                    ) -> tuple[np.ndarray, np.ndarray]:
         """The midpoint propagation ``x' = g(x, w)`` and its Jacobian ``F_j`` (6x6)."""
-        phi, f = x[2], x[3:6]
+        f = x[3:6]
         v = self._body_velocity(w) + f  # body velocity incl. disturbance
-        phi_m = phi + 0.5 * dt * v[2]
-        c, s = np.cos(phi_m), np.sin(phi_m)
-        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        drot = np.array([[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 0.0]])  # dR/dphi
+        phi_m = x[2] + 0.5 * dt * v[2]
+        c, s = math.cos(phi_m), math.sin(phi_m)
+        rot_dt = np.array([[dt * c, dt * -s, 0.0], [dt * s, dt * c, 0.0], [0.0, 0.0, dt]])
+        drot_dt = np.array([[dt * -s, dt * -c, 0.0], [dt * c, dt * -s, 0.0], [0.0, 0.0, 0.0]])
+        # dt R and dt dR/dphi, entry by entry the products dt * R of the matrix form
         x_new = x.copy()
-        x_new[:3] = x[:3] + dt * rot @ v
-        F = np.eye(6)
-        dv = dt * drot @ v
+        x_new[:3] = x[:3] + rot_dt @ v
+        F = _EYE6.copy()
+        dv = drot_dt @ v
         F[:3, 2] += dv
-        F[:3, 3:6] = dt * rot
+        F[:3, 3:6] = rot_dt
         F[:3, 5] += 0.5 * dt * dv
         return x_new, F
 
@@ -167,11 +199,12 @@ class EKFObserver(DisturbanceObserver):
     def _update(self, z_prev: np.ndarray, z_new: np.ndarray, w: np.ndarray,
                 dt: float) -> np.ndarray:
         ekf = self.ekf
-        ekf.Q = self.process_noise(dt)
+        if self._noise is None or self._noise[0] != dt:  # one dt per run: Q built once
+            self._noise = (dt, self.process_noise(dt))
+        ekf.Q = self._noise[1]
         ekf.predict(u=(w, dt))
-        ekf.update(z_new, HJacobian=lambda _x: _H, Hx=lambda x: x[:3], R=self.R_meas,
-                   residual=pose_residual)
-        return np.asarray(ekf.x[3:6], dtype=float).copy()
+        ekf.update(z_new)
+        return ekf.x[3:6].copy()
 
     @property
     def covariance(self) -> np.ndarray:
@@ -179,4 +212,4 @@ class EKFObserver(DisturbanceObserver):
         return np.array(self.ekf.P[3:6, 3:6])
 
     def _internal_state(self) -> np.ndarray:
-        return np.concatenate([np.ravel(self.ekf.y), np.sqrt(np.abs(np.diag(self.ekf.P)))])
+        return np.concatenate((np.ravel(self.ekf.y), np.sqrt(np.abs(self.ekf.P.diagonal()))))
