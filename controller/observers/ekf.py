@@ -176,20 +176,25 @@ class EKFObserver(DisturbanceObserver):
     def transition(self, x: np.ndarray, w: np.ndarray, dt: float
                    ) -> tuple[np.ndarray, np.ndarray]:
         """The midpoint propagation ``x' = g(x, w)`` and its Jacobian ``F_j`` (6x6)."""
-        f = x[3:6]
-        v = self._body_velocity(w) + f  # body velocity incl. disturbance
+        v = self._body_velocity(w) + x[3:6]  # body velocity incl. disturbance
         phi_m = x[2] + 0.5 * dt * v[2]
         c, s = math.cos(phi_m), math.sin(phi_m)
-        rot_dt = np.array([[dt * c, dt * -s, 0.0], [dt * s, dt * c, 0.0], [0.0, 0.0, dt]])
-        drot_dt = np.array([[dt * -s, dt * -c, 0.0], [dt * c, dt * -s, 0.0], [0.0, 0.0, 0.0]])
-        # dt R and dt dR/dphi, entry by entry the products dt * R of the matrix form
+        # dt R(phi_m) and dt dR/dphi, entry by entry the products dt * R of the matrix form
+        rot_dt, drot_dt = np.array([dt * c, dt * -s, 0.0, dt * s, dt * c, 0.0, 0.0, 0.0, dt,
+                                    dt * -s, dt * -c, 0.0, dt * c, dt * -s, 0.0, 0.0, 0.0, 0.0]
+                                   ).reshape(2, 3, 3)
         x_new = x.copy()
         x_new[:3] = x[:3] + rot_dt @ v
+        # F = I + [[dt R' v e_phi' + dt R + dt^2/2 R' v e_fw'], [0]]: its pose rows are
+        # I's plus dv = dt R' v in the heading column, dt R in the f columns and dt/2 dv in
+        # the fw column, sums in floats as the matrix form adds them entry by entry
+        dv0, dv1, dv2 = (drot_dt @ v).tolist()
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rot_dt.tolist()
+        half = 0.5 * dt
         F = _EYE6.copy()
-        dv = drot_dt @ v
-        F[:3, 2] += dv
-        F[:3, 3:6] = rot_dt
-        F[:3, 5] += 0.5 * dt * dv
+        F[:3] = [[1.0, 0.0, 0.0 + dv0, r00, r01, r02 + half * dv0],
+                 [0.0, 1.0, 0.0 + dv1, r10, r11, r12 + half * dv1],
+                 [0.0, 0.0, 1.0 + dv2, r20, r21, r22 + half * dv2]]
         return x_new, F
 
     def process_noise(self, dt: float) -> np.ndarray:
