@@ -66,6 +66,12 @@ Norm = Annotated[float, PlainValidator(_norm),
 :func:`numpy.linalg.norm` (1.0, 2.0 or inf); written back as 1, 2 or "inf"."""
 
 
+def _flat(vector: np.ndarray) -> np.ndarray:
+    """``vector`` as a 1-D float array (itself when it is one: called per step)."""
+    v = np.asarray(vector, dtype=float)
+    return v if v.ndim == 1 else v.reshape(-1)
+
+
 class TriggerPolicy(ABC):
     """Decides once per communication step whether the MPC is re-solved.
 
@@ -121,9 +127,7 @@ class TriggerPolicy(ABC):
     def measure(self, vector: np.ndarray) -> float:
         """``||vector||_p`` over the selected components (first 3 for "pose", all 6 for
         "full"); the input is a 6-state vector (a 3-vector is accepted for "pose")."""
-        v = np.asarray(vector, dtype=float)
-        if v.ndim != 1:
-            v = v.reshape(-1)
+        v = _flat(vector)
         n = self._size
         if v.size != n:
             if v.size != 6:
@@ -280,11 +284,11 @@ class HybridTrigger(TriggerPolicy):
             return False
         if self._previous_error is None:
             return False
-        change = np.asarray(error, dtype=float).reshape(-1) - self._previous_error
+        change = _flat(error) - self._previous_error
         return self.measure(change) > self.sigma  # F
 
     def _observe(self, k: int, error: np.ndarray) -> None:
-        self._previous_error = np.array(error, dtype=float).reshape(-1)
+        self._previous_error = _flat(error).copy()
 
     def __repr__(self) -> str:
         return (f"HybridTrigger(horizon={self.horizon}, epsilon={self.epsilon}, "

@@ -71,6 +71,7 @@ class SlidingModeObserver(DisturbanceObserver):
         self.k1, self.k2, self.k3 = np.array(s.k1), np.array(s.k2), np.array(s.k3)
         self.substeps = s.substeps
         self._gains = list(zip(s.k1, s.k2, s.k3, strict=True))  # per component, floats
+        self._rates = [(k1 * k2, k2) for k1, k2, _ in self._gains]  # K1 K2, K2 (step_gain)
         self.exponent_limit = float(exponent_limit)
         self._fractions = substep_fractions(self.substeps)
         self.z_hat = np.zeros(3)  # estimated pose (eq. 28), heading continuous
@@ -91,8 +92,9 @@ class SlidingModeObserver(DisturbanceObserver):
         Explicit Euler on the error is monotone below 1, oscillatory between 1 and 2 and
         unstable above 2.  ``s`` defaults to 0 (the small-error linearisation)."""
         s = [0.0] * 3 if s is None else np.asarray(s, dtype=float).tolist()
-        rate = max(k1 * k2 * math.exp(min(k2 * si, self.exponent_limit))
-                   for (k1, k2, _), si in zip(self._gains, s, strict=True))
+        limit = self.exponent_limit
+        rate = max([k12 * math.exp(min(k2 * si, limit))
+                    for (k12, k2), si in zip(self._rates, s, strict=True)])
         return rate * dt / self.substeps
 
     def _reset(self, z: np.ndarray) -> None:
