@@ -52,6 +52,8 @@ F_PRIOR_STD = 0.3
 #: Default per-step pose process-noise standard deviation when none is given [m, m, rad].
 POSE_NOISE_FLOOR = 1e-4
 
+_H = np.hstack([np.eye(3), np.zeros((3, 3))])
+_HT = _H.T
 _EYE6 = np.eye(6)
 _POSE_STD = TypeAdapter(Vector(Positive, 3))
 
@@ -105,22 +107,17 @@ class PoseDisturbanceEKF(ExtendedKalmanFilter):
         ``scipy.linalg.inv``'s finiteness check, which would raise ValueError out of the
         observer; a non-finite ``S`` now gives a non-finite state, reported as a divergence
         (:class:`~controller.observers.base.ObserverDiverged`) like any other.
-
-        The products with ``H`` select: ``P H' = P[:, :3]``, ``H P H' = P[:3, :3]`` and
-        ``K H = [K 0]``, taken as such. That is exact (each entry of the matrix product is
-        the selected entry times 1 plus products with 0), so the numbers are filterpy's
-        (tests/test_observers.py compares them byte for byte over a run).
+        tests/test_observers.py compares the numbers with filterpy's byte for byte. (Taking
+        the products with ``H`` as the selections they are saves nothing measurable.)
         """
-        P = self.P
-        PHT = P[:, :3].copy()  # P H'
-        self.S = P[:3, :3] + self.R  # H P H' + R
+        PHT = dot(self.P, _HT)
+        self.S = dot(_H, PHT) + self.R
         self.SI = scipy.linalg.inv(self.S, check_finite=False)
         self.K = PHT.dot(self.SI)
         self.y = pose_residual(z, self.x[:3])
         self.x = self.x + dot(self.K, self.y)
-        I_KH = self._I.copy()
-        I_KH[:, :3] -= self.K  # I - K H
-        self.P = dot(I_KH, P).dot(I_KH.T) + dot(self.K, self.R).dot(self.K.T)
+        I_KH = self._I - dot(self.K, _H)
+        self.P = dot(I_KH, self.P).dot(I_KH.T) + dot(self.K, self.R).dot(self.K.T)
         self._log_likelihood = self._likelihood = self._mahalanobis = None
         self.z = np.array(z)
         self.x_post = self.x.copy()
