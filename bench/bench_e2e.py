@@ -15,6 +15,14 @@ controller CPU; <= 50 us per step without a solve; a step with a solve <= 3x the
 Then the Table 1 check of each fast path against CLARABEL on the same runs: the same trigger
 instants and IAE within 1e-6 per axis (the suite checks a shorter horizon,
 tests/test_condensed.py).
+
+``obs us`` is the observer's CPU per update (``observer_cpu_s`` over the updates, a mean over
+all steps). The master's figure includes the timer's own wrappers around the FMU calls, the
+step and the log write (about 1 us). ``--parts`` adds one run per controller and solver with
+wall-time wrappers on the parts of a step without a solve (observer update, trigger decision,
+friction feed-forward, the rest of the controller step; the sensor model and the log write of
+the master) and prints their medians over those steps: where the time goes, at the cost of
+~0.3 us per wrapper.
 """
 
 from __future__ import annotations
@@ -113,6 +121,63 @@ def median_us(values: list[float]) -> float:
     return float(np.median(values)) * 1e6 if values else float("nan")
 
 
+def parts(scenario, name: str, fmu) -> dict[str, float]:
+    """Median wall time [us] of the parts of the steps without a solve, from one run with
+    wrappers (the ``--parts`` table); ``step rest`` is the step minus its timed parts."""
+    times: dict[str, list[float]] = {}
+    pc = time.perf_counter
+
+    def timed(fn, label):
+        acc = times.setdefault(label, [])
+
+        def wrapper(*args, **kwargs):
+            t0 = pc()
+            result = fn(*args, **kwargs)
+            acc.append(pc() - t0)
+            return result
+        return wrapper
+
+    class Friction:  # the frozen dataclass's feed-forward, timed
+        def __init__(self, friction):
+            self.feedforward = timed(friction.feedforward, "feed-forward")
+
+    build, step = master.build_controller, compose.TrackingController.step
+    measure, write = master.Sensors.measure, master.RowWriter.write
+    solved: list[bool] = []
+
+    def instrumented(*args, **kwargs):
+        ctrl = build(*args, **kwargs)
+        if ctrl.observer is not None:
+            ctrl.observer.update = timed(ctrl.observer.update, "observer update")
+        ctrl.trigger.decide = timed(ctrl.trigger.decide, "trigger")
+        ctrl._friction = Friction(ctrl._friction)
+        return ctrl
+
+    def timed_step(ctrl, k, meas):
+        t0 = pc()
+        result = step(ctrl, k, meas)
+        times.setdefault("step", []).append(pc() - t0)
+        solved.append(result.triggered)
+        return result
+
+    master.build_controller = instrumented
+    compose.TrackingController.step = timed_step
+    master.Sensors.measure = timed(measure, "sensors")
+    master.RowWriter.write = timed(write, "log write")
+    try:
+        run_scenario(scenario, name, progress=False, fmu=fmu)
+    finally:
+        master.build_controller, compose.TrackingController.step = build, step
+        master.Sensors.measure, master.RowWriter.write = measure, write
+    idle = [k for k, s in enumerate(solved) if not s and k > 0]
+    first = {"observer update": 1, "log write": -1}  # no update at k = 0; the header row
+    result = {label: median_us([v[k - first.get(label, 0)] for k in idle])
+              for label, v in times.items()}
+    result["step rest"] = result["step"] - sum(
+        result.get(label, 0.0) for label in ("observer update", "trigger", "feed-forward"))
+    return result
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -121,6 +186,8 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="scenario override for every run, e.g. "
                     "controller.discretization=zoh-closed")
+    ap.add_argument("--parts", action="store_true",
+                    help="also time the parts of a step without a solve (one more run each)")
     ap.add_argument("--clarabel-tol", type=float, default=None,
                     help="solve CLARABEL at this gap and feasibility tolerance instead of its "
                     "defaults (1e-8), e.g. 1e-12: the reference to the rounding level")
@@ -131,7 +198,9 @@ def main() -> None:
     timer = StepTimer()
     logs: dict[tuple[str, str], object] = {}
     print(f"{'controller':<12}{'solver':>9}{'wall s':>8}{'ctrl cpu s':>11}{'solves':>7}"
-          f"{'idle us':>9}{'solve-step us':>14}{'solver us':>10}{'ratio':>7}{'master us':>10}")
+          f"{'idle us':>9}{'obs us':>8}{'solve-step us':>14}{'solver us':>10}{'ratio':>7}"
+          f"{'master us':>10}{'idle+master':>12}")
+    breakdowns = {}
     for name in args.controllers:
         for solver in args.solvers:
             scenario = load_scenario(scenario_path("lemniscate"),
@@ -144,14 +213,26 @@ def main() -> None:
                 steps = m["steps"]
                 bookkeeping = (timer.loop_wall() - timer.controller_wall
                                - timer.fmu_wall) / steps
+                observer = m["observer_cpu_s"] / (steps - 1) * 1e6 if "-" in name else 0.0
                 rows.append((m["wall_s"], m["controller_cpu_s"], median_us(timer.idle),
-                             median_us(timer.solving), median_us(timer.solver), bookkeeping * 1e6))
+                             observer, median_us(timer.solving), median_us(timer.solver),
+                             bookkeeping * 1e6))
                 logs[name, solver] = result.log
-            wall, cpu, idle, solving, solver_us, master_us = (
-                statistics.median(r[i] for r in rows) for i in range(6))
+            wall, cpu, idle, observer, solving, solver_us, master_us = (
+                statistics.median(r[i] for r in rows) for i in range(7))
             print(f"{name:<12}{solver:>9}{wall:>8.2f}{cpu:>11.3f}{m['triggers']:>7d}"
-                  f"{idle:>9.0f}{solving:>14.0f}{solver_us:>10.0f}{solving / solver_us:>7.1f}"
-                  f"{master_us:>10.0f}")
+                  f"{idle:>9.0f}{observer:>8.0f}{solving:>14.0f}{solver_us:>10.0f}"
+                  f"{solving / solver_us:>7.1f}{master_us:>10.0f}{idle + master_us:>12.0f}")
+            if args.parts:
+                breakdowns[name, solver] = parts(scenario, name, fmu)
+    if breakdowns:
+        labels = ("observer update", "trigger", "feed-forward", "step rest", "step",
+                  "sensors", "log write")
+        print("\nParts of the steps without a solve, wall us (medians, one run each):")
+        print(f"{'controller':<12}{'solver':>9}" + "".join(f"{label:>16}" for label in labels))
+        for (name, solver), b in breakdowns.items():
+            print(f"{name:<12}{solver:>9}"
+                  + "".join(f"{b.get(label, float('nan')):>16.1f}" for label in labels))
     reference = args.solvers[0]
     step = load_scenario(scenario_path("lemniscate")).simulation.step
     print(f"\nTable 1 check against {reference}: same trigger instants, IAE within "

@@ -231,7 +231,8 @@ class TrackingController:
         error = x - self._grid.rows(k, self._ahead)[0]
         index = k - self._sequence_start
         prediction_error = None
-        if self._predicted is not None and index < len(self._predicted):
+        if (self.trigger.reads_prediction and self._predicted is not None
+                and index < len(self._predicted)):
             prediction_error = x - self._predicted[index]
         triggered = qp_failed = False
         solve_ms = None

@@ -87,6 +87,9 @@ class TriggerPolicy(ABC):
     """
 
     name: ClassVar[str] = "abstract"
+    #: whether :meth:`_event` reads ``prediction_error``; a policy that does not gets None
+    #: from the controller, which then skips computing it
+    reads_prediction: ClassVar[bool] = True
 
     class Settings(Settings):
         """The policy's own thresholds (none for this one); ``[trigger.NAME]``."""
@@ -202,6 +205,7 @@ class PeriodicTrigger(TriggerPolicy):
     """Plain MPC: solve at every step."""
 
     name = "mpc"
+    reads_prediction = False
 
     def _event(self, k: int, error: np.ndarray, prediction_error: np.ndarray | None) -> bool:
         return True
@@ -253,6 +257,7 @@ class HybridTrigger(TriggerPolicy):
     """
 
     name = "hetmpc"
+    reads_prediction = False
 
     class Settings(Settings):
         """``[trigger.hetmpc]``."""

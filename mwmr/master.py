@@ -184,6 +184,7 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
     pose_ref = scenario.reference.evaluate(times)
     # per step the log row and the FMU inputs take these as floats: converted at once
     disturbance_rows, pose_ref_rows = disturbance.tolist(), pose_ref.tolist()
+    time_values = times.tolist()
     cpu = 0.0
     delay = scenario.controller.delay_steps
     pending = deque([np.zeros(4)] * delay)  # torques computed, not yet applied (the delay)
@@ -216,7 +217,7 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
                     sensed = outputs.tolist()
                     f_k = disturbance_rows[k]
                     rows.write([
-                        f"{times[k]:.10g}",
+                        f"{time_values[k]:.10g}",
                         float_fields(meas.pose.tolist() + sensed[3:6] + pose_ref_rows[k] + tau
                                      + meas.wheel_speed.tolist() + meas.theta.tolist() + f_k
                                      + res.f_hat.tolist()),
