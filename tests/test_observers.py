@@ -405,6 +405,19 @@ def test_ekf_update_and_transition_are_the_matrix_forms_byte_for_byte():
             assert getattr(fast.ekf, name).tobytes() == getattr(stock.ekf, name).tobytes(), name
 
 
+def test_wrap_angle_float_path_is_the_array_path():
+    """An angle wrapped as a float (the per-update path) is the array path's number, bit for
+    bit, including the branch points and the sign of zero."""
+    angles = np.concatenate([np.random.default_rng(5).uniform(-40.0, 40.0, 5000),
+                             [np.pi, -np.pi, 3 * np.pi, 2 * np.pi, -2 * np.pi, 0.0, -0.0, 1e-300,
+                              -1e-300, np.nextafter(np.pi, 0.0), np.nextafter(-np.pi, 0.0)]])
+    wrapped = wrap_angle(angles)
+    assert np.all((wrapped >= -np.pi) & (wrapped < np.pi))
+    as_floats = np.array([wrap_angle(float(a)) for a in angles])
+    as_scalars = np.array([wrap_angle(a) for a in angles])  # numpy.float64 is a float
+    assert as_floats.tobytes() == wrapped.tobytes() == as_scalars.tobytes()
+
+
 def test_encoder_pose_noise():
     q = 2 * np.pi / 4096
     var = encoder_pose_noise(PARAMS, q)
