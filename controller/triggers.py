@@ -66,6 +66,12 @@ Norm = Annotated[float, PlainValidator(_norm),
 :func:`numpy.linalg.norm` (1.0, 2.0 or inf); written back as 1, 2 or "inf"."""
 
 
+def _flat(vector: np.ndarray) -> np.ndarray:
+    """``vector`` as a 1-D float array (itself when it is one: called per step)."""
+    v = np.asarray(vector, dtype=float)
+    return v if v.ndim == 1 else v.reshape(-1)
+
+
 class TriggerPolicy(ABC):
     """Decides once per communication step whether the MPC is re-solved.
 
@@ -81,6 +87,9 @@ class TriggerPolicy(ABC):
     """
 
     name: ClassVar[str] = "abstract"
+    #: whether :meth:`_event` reads ``prediction_error``; a policy that does not gets None
+    #: from the controller, which then skips computing it
+    reads_prediction: ClassVar[bool] = True
 
     class Settings(Settings):
         """The policy's own thresholds (none for this one); ``[trigger.NAME]``."""
@@ -95,6 +104,7 @@ class TriggerPolicy(ABC):
         self.max_interval = self.horizon if max_interval is None else int(max_interval)
         self.norm = _norm(norm)
         self.components = components
+        self._size = _COMPONENTS[components]  # entries the norm sees
         #: the validated thresholds (:class:`Settings` of the subclass)
         self.settings = self.Settings(**thresholds)
         self.last_solve: int | None = None
@@ -120,14 +130,16 @@ class TriggerPolicy(ABC):
     def measure(self, vector: np.ndarray) -> float:
         """``||vector||_p`` over the selected components (first 3 for "pose", all 6 for
         "full"); the input is a 6-state vector (a 3-vector is accepted for "pose")."""
-        v = np.asarray(vector, dtype=float).reshape(-1)
-        n = _COMPONENTS[self.components]
-        if v.size not in (6, n):
-            raise ValueError(f"expected a 6-state error vector, got shape {np.shape(vector)}")
-        v = v[:n]
+        v = _flat(vector)
+        n = self._size
+        if v.size != n:
+            if v.size != 6:
+                raise ValueError(f"expected a 6-state error vector, got shape "
+                                 f"{np.shape(vector)}")
+            v = v[:n]
         # numpy.linalg.norm's own operations for these orders, without its dispatch
         if self.norm == 2.0:
-            value = math.sqrt(v @ v)
+            value = math.sqrt(v.dot(v))
         elif self.norm == 1.0:
             value = float(np.abs(v).sum())
         else:
@@ -193,6 +205,7 @@ class PeriodicTrigger(TriggerPolicy):
     """Plain MPC: solve at every step."""
 
     name = "mpc"
+    reads_prediction = False
 
     def _event(self, k: int, error: np.ndarray, prediction_error: np.ndarray | None) -> bool:
         return True
@@ -244,6 +257,7 @@ class HybridTrigger(TriggerPolicy):
     """
 
     name = "hetmpc"
+    reads_prediction = False
 
     class Settings(Settings):
         """``[trigger.hetmpc]``."""
@@ -275,11 +289,11 @@ class HybridTrigger(TriggerPolicy):
             return False
         if self._previous_error is None:
             return False
-        change = np.asarray(error, dtype=float).reshape(-1) - self._previous_error
+        change = _flat(error) - self._previous_error
         return self.measure(change) > self.sigma  # F
 
     def _observe(self, k: int, error: np.ndarray) -> None:
-        self._previous_error = np.array(error, dtype=float).reshape(-1)
+        self._previous_error = _flat(error).copy()
 
     def __repr__(self) -> str:
         return (f"HybridTrigger(horizon={self.horizon}, epsilon={self.epsilon}, "
