@@ -16,6 +16,7 @@ velocity disturbance ``f = [fx, fy, fw]`` (eq. 23-24) enters the pose only,
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Literal
@@ -278,6 +279,11 @@ class Friction:
         fc = np.array([values[f"fc{i}"] for i in range(1, 5)], dtype=float)
         return cls(values["D_theta"], fc, values["fs"], w_eps, w_s)
 
+    @functools.cached_property
+    def _stribeck(self) -> bool:
+        """Whether any ``fs`` is nonzero (asked per controller step: computed once)."""
+        return bool(np.any(self.fs))
+
     def feedforward(self, w: np.ndarray) -> np.ndarray:
         """The nonlinear torque ``(fc_i + fs exp(-(w_i/w_s)^2)) tanh(w_i / w_eps)`` [N m].
 
@@ -293,7 +299,7 @@ class Friction:
         """
         w = np.asarray(w)
         smooth_sign = np.tanh(w / self.w_eps)
-        if not np.any(self.fs):
+        if not self._stribeck:
             return self.fc * smooth_sign    # no Stribeck term (the default): no exp
         return (self.fc + self.fs * np.exp(-(w / self.w_s) ** 2)) * smooth_sign
 

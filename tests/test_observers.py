@@ -13,7 +13,6 @@ from functools import cache
 
 import numpy as np
 import pytest
-from filterpy.kalman import ExtendedKalmanFilter
 from pydantic import ValidationError
 from scipy.integrate import solve_ivp
 
@@ -359,15 +358,6 @@ def test_ekf_uses_filterpy_predict_and_update():
     assert not np.allclose(ekf.ekf.x, ekf.ekf.x_prior)  # the update moved the state
 
 
-def _stock_filterpy_update(ekf, z: np.ndarray) -> None:
-    """filterpy's own ExtendedKalmanFilter.update for the pose (H = [I 0] as a matrix,
-    functions for H and h(x)), then P symmetrized: what the EKF ran before its own update."""
-    H = np.hstack([np.eye(3), np.zeros((3, 3))])
-    ExtendedKalmanFilter.update(ekf, z, HJacobian=lambda _x: H, Hx=lambda x: x[:3], R=ekf.R,
-                                residual=pose_residual)
-    ekf.P = 0.5 * (ekf.P + ekf.P.T)
-
-
 def _matrix_transition(x: np.ndarray, w: np.ndarray, dt: float):
     """The EKF's propagation and Jacobian in matrix form (module docstring of ekf.py)."""
     phi, f = x[2], x[3:6]
@@ -386,16 +376,15 @@ def _matrix_transition(x: np.ndarray, w: np.ndarray, dt: float):
     return x_new, F
 
 
-def test_ekf_update_and_transition_are_the_matrix_forms_byte_for_byte():
-    """The EKF's own update (the products with H taken as selections) and transition (entries
-    from floats) give, byte for byte, the state and covariance of filterpy's stock update
-    with the matrix-form propagation, over a turning, disturbed run with pose noise."""
+def test_ekf_transition_is_the_matrix_form_byte_for_byte():
+    """The EKF's transition (entries from floats) gives, byte for byte, the state, covariance
+    and filterpy's attributes of the matrix-form propagation, over a turning, disturbed run
+    with pose noise."""
     _times, poses, wheel_avg, _f = truth(paper_disturbance, turning_profile)
     noisy = poses + np.random.default_rng(3).normal(0.0, [1e-3, 1e-3, 2e-3], poses.shape)
     fast = EKFObserver(PARAMS, pose_std=(1e-3, 1e-3, 2e-3))
     stock = EKFObserver(PARAMS, pose_std=(1e-3, 1e-3, 2e-3))
     stock.ekf.transition = _matrix_transition
-    stock.ekf.update = lambda z: _stock_filterpy_update(stock.ekf, z)
     fast.reset(noisy[0])
     stock.reset(noisy[0])
     for k in range(1, len(noisy)):

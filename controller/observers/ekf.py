@@ -4,9 +4,7 @@ State ``x = [x, y, phi, fx, fy, fw]`` (6,): world-frame pose and body-frame dist
 of eq. (23-24).  Built on ``filterpy.kalman.ExtendedKalmanFilter`` through its extension points: the
 filter's ``predict_x`` is overridden with the nonlinear propagation below (filterpy's own
 ``predict`` then propagates the covariance with the Jacobian ``F``), and ``update`` is
-filterpy's for this measurement (its equations and their operations, without the per-call
-generality that cost most of a step, see :meth:`PoseDisturbanceEKF.update`) with an
-angle-wrapping residual.
+filterpy's with an angle-wrapping residual.
 
 Process model over one interval ``dt`` with the average wheel speeds ``w`` (eq. 24, midpoint
 rotation):
@@ -35,9 +33,7 @@ import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
-import scipy.linalg
 from filterpy.kalman import ExtendedKalmanFilter
-from numpy import dot
 from pydantic import Field, TypeAdapter
 
 from controller.settings import NonNegative, Positive, Vector
@@ -53,7 +49,6 @@ F_PRIOR_STD = 0.3
 POSE_NOISE_FLOOR = 1e-4
 
 _H = np.hstack([np.eye(3), np.zeros((3, 3))])
-_HT = _H.T
 _EYE6 = np.eye(6)
 _POSE_STD = TypeAdapter(Vector(Positive, 3))
 
@@ -78,8 +73,7 @@ def encoder_pose_noise(params: RobotParams, quantum: float) -> np.ndarray:
 
 
 class PoseDisturbanceEKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the nonlinear prediction of this module (``predict_x``) and the
-    update of its pose measurement (``update``).
+    """filterpy's EKF with the nonlinear prediction of this module (``predict_x``).
 
     transition: ``(x, w, dt) -> (x', F)``, the propagation and its Jacobian at ``x``;
     :meth:`predict` takes ``u = (w, dt)``. The posterior covariance is kept symmetric.
@@ -95,33 +89,9 @@ class PoseDisturbanceEKF(ExtendedKalmanFilter):
         w, dt = u
         self.x, self.F = self.transition(np.asarray(self.x, dtype=float).reshape(-1), w, dt)
 
-    def update(self, z: np.ndarray) -> None:
-        """The measurement update with the pose ``z``, then ``P`` made exactly symmetric.
-
-        filterpy's ``ExtendedKalmanFilter.update`` (1.4.5) for ``H = [I 0]``, ``h(x) = x[:3]``,
-        ``R = self.R`` and :func:`pose_residual`: the same equations in the same operations
-        (``S = H P H' + R``, ``K = P H' S^-1``, ``x += K y``, Joseph form
-        ``P = (I - K H) P (I - K H)' + K R K'``) and the same attributes set, without what
-        its generality costs per call (half the EKF's step): the Jacobian and ``h(x)`` passed
-        as functions, the scalar-``R`` and scalar-``z`` cases, a deep copy of ``z``, and
-        ``scipy.linalg.inv``'s finiteness check, which would raise ValueError out of the
-        observer; a non-finite ``S`` now gives a non-finite state, reported as a divergence
-        (:class:`~controller.observers.base.ObserverDiverged`) like any other.
-        tests/test_observers.py compares the numbers with filterpy's byte for byte. (Taking
-        the products with ``H`` as the selections they are saves nothing measurable.)
-        """
-        PHT = dot(self.P, _HT)
-        self.S = dot(_H, PHT) + self.R
-        self.SI = scipy.linalg.inv(self.S, check_finite=False)
-        self.K = PHT.dot(self.SI)
-        self.y = pose_residual(z, self.x[:3])
-        self.x = self.x + dot(self.K, self.y)
-        I_KH = self._I - dot(self.K, _H)
-        self.P = dot(I_KH, self.P).dot(I_KH.T) + dot(self.K, self.R).dot(self.K.T)
-        self._log_likelihood = self._likelihood = self._mahalanobis = None
-        self.z = np.array(z)
-        self.x_post = self.x.copy()
-        self.P_post = self.P.copy()
+    def update(self, z: np.ndarray, **kwargs) -> None:
+        """filterpy's update, then ``P`` made exactly symmetric."""
+        super().update(z, **kwargs)
         self.P = 0.5 * (self.P + self.P.T)
 
 
@@ -210,7 +180,8 @@ class EKFObserver(DisturbanceObserver):
             self._noise = (dt, self.process_noise(dt))
         ekf.Q = self._noise[1]
         ekf.predict(u=(w, dt))
-        ekf.update(z_new)
+        ekf.update(z_new, HJacobian=lambda _x: _H, Hx=lambda x: x[:3], R=self.R_meas,
+                   residual=pose_residual)
         return ekf.x[3:6].copy()
 
     @property
