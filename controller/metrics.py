@@ -29,10 +29,11 @@ def compute_metrics(log: pd.DataFrame, step: float) -> dict:
         interval between solves [steps] (None with fewer than two solves).
     """
     iae, ise = {}, {}
-    for axis in AXES:
-        e = (log[f"{axis}_true"] - log[f"{axis}_ref"]).to_numpy()
-        iae[axis] = float(np.sum(np.abs(e)) * step)
-        ise[axis] = float(np.sum(e**2) * step)
+    with np.errstate(over="ignore"):  # an overflow is inf, reported as non-finite with the run
+        for axis in AXES:
+            e = (log[f"{axis}_true"] - log[f"{axis}_ref"]).to_numpy()
+            iae[axis] = float(np.sum(np.abs(e)) * step)
+            ise[axis] = float(np.sum(e**2) * step)
     solve = log["solve_ms"].dropna().to_numpy()
     fired = np.flatnonzero(log["triggered"].to_numpy() == 1)
     intervals = np.diff(fired)

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -113,8 +114,12 @@ def test_write_error_ends_the_run_with_whole_rows(tmp_path, fmu_path):
 
 def test_metrics_are_standard_json_when_a_value_overflows(tmp_path, capsys):
     out = tmp_path / "R"
-    main(["run", "lemniscate", "--controller", "mpc", "--out", str(out), "--no-plots",
-          "--set", "simulation.duration=1", "--set", "plant.x0=1e300", "--quiet"])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        main(["run", "lemniscate", "--controller", "mpc", "--out", str(out), "--no-plots",
+              "--set", "simulation.duration=1", "--set", "plant.x0=1e300", "--quiet"])
+    # the overflow is reported in metrics.json, not as numpy's warning on the console
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], caught
 
     def refuse(name):
         raise AssertionError(f"non-standard JSON constant {name}")
