@@ -236,7 +236,7 @@ def _local_cluster(workers: int) -> Iterator[object]:
     open). The workers' statistical profiler (a stack sample every 10 ms, for the dashboard,
     which no one looks at here) is off; the periodic checks run less often
     (:data:`LOCAL_CLUSTER_INTERVALS`). No thread is inside a log write when a worker is
-    forked (:func:`guard_forks`).
+    forked (:func:`guard_forks`). An interrupted study's cancelled tasks are not logged.
     """
     import dask
     from dask.distributed import LocalCluster
@@ -246,12 +246,20 @@ def _local_cluster(workers: int) -> Iterator[object]:
     method = "fork" if sys.platform == "linux" else "spawn"
     if method == "fork":
         guard_forks()
-    with dask.config.set({"distributed.worker.multiprocessing-method": method,
-                          "distributed.worker.profile.enabled": False,
-                          **LOCAL_CLUSTER_INTERVALS}), \
-            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                         dashboard_address=":0") as cluster:
-        yield cluster
+    # A study that ends with tasks running (an interrupt) closes the cluster under them: each
+    # worker's state machine would log every cancelled task as a warning. Its errors stay.
+    cancelled = logging.getLogger("distributed.worker.state_machine")
+    level = cancelled.level
+    cancelled.setLevel(logging.ERROR)  # inherited by the workers forked while it holds
+    try:
+        with dask.config.set({"distributed.worker.multiprocessing-method": method,
+                              "distributed.worker.profile.enabled": False,
+                              **LOCAL_CLUSTER_INTERVALS}), \
+                LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                             dashboard_address=":0") as cluster:
+            yield cluster
+    finally:
+        cancelled.setLevel(level)
 
 
 def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None = None,

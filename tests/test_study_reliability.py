@@ -58,6 +58,26 @@ def test_interrupted_study_keeps_its_trials_and_resume_finishes_it(tmp_path):
     assert json.loads((out / "summary.json").read_text()) == json.loads(json.dumps(fresh))
 
 
+def test_interrupted_study_on_two_workers_ends_with_one_line(tmp_path):
+    # the workers' tasks are cancelled under them: no log line per cancelled task
+    out = tmp_path / "mc"
+    argv = [sys.executable, "-m", "mwmr.cli", "montecarlo", "lemniscate", "--trials", "40",
+            "--controllers", "hetmpc", "--workers", "2", "--quiet", "--out", str(out),
+            "--set", "simulation.duration=60"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        trials = out / "trials.csv"
+        if trials.exists() and len(trials.read_text().splitlines()) >= 5:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.splitlines() == ["mwmr: interrupted; logs written so far are on disk"], err
+    assert 4 <= len(pd.read_csv(out / "trials.csv")) < 40
+
+
 def test_resume_refuses_a_folder_of_another_study(tmp_path, capsys):
     args = ["montecarlo", "lemniscate", "--trials", "1", "--controllers", "mpc", "--workers",
             "1", "--quiet", "--out", str(tmp_path), "--set", "simulation.duration=0.5"]
