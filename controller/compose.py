@@ -264,8 +264,7 @@ class TrackingController:
         self._u_prev = u
         tau = u + self._friction.feedforward(measurement.wheel_speed)
         tau = np.minimum(np.maximum(tau, -self.torque_limit), self.torque_limit)
-        # the estimate is replaced, never changed in place, by the next update: shared
-        return StepResult(tau, triggered, qp_failed, solve_ms, self._f_hat)
+        return StepResult(tau, triggered, qp_failed, solve_ms, self._f_hat.copy())
 
 
 class OpenLoopController:

@@ -180,8 +180,8 @@ class DiscreteModel:
     ``"euler"`` and ``"zoh"``: ``discretize(*linearize(x0, p), T, method)`` bit for bit
     (tests/test_mpc.py), with ``A`` and ``B`` assembled from cached blocks (``"zoh"``: scipy's
     Pade steps of ``expm`` called directly, :meth:`_zoh`). ``"zoh-closed"``:
-    the exact ZOH in closed form, equal to ``"zoh"`` to rounding (1e-15), without a matrix
-    exponential. The matrices depend on ``phi0`` and ``vphi0`` only:
+    the exact ZOH in closed form, equal to ``"zoh"`` to rounding (docs/design.md §4.1),
+    without a matrix exponential. The matrices depend on ``phi0`` and ``vphi0`` only:
 
     * ``B(phi) = [[0], [R(phi) B0]]`` with ``B0 = Mq^-1 F0^T / r`` (``Mq`` has equal
       translational entries, so ``Mq^-1`` commutes with ``R(phi)``);
@@ -279,9 +279,10 @@ class DiscreteModel:
         else:
             order, squarings = pick_pade_structure(work)
             info = pade_UV_calc(work, order) if order >= 0 else order
-            if info != 0:  # what expm raises on: a failed allocation or LAPACK call
-                raise MemoryError(f"DiscreteModel: scipy's matrix exponential failed "
-                                  f"(error code {info})")
+            if info != 0:  # what expm raises: a failed allocation, or a LAPACK error
+                error = MemoryError if order < 0 or info <= -11 else RuntimeError
+                raise error(f"DiscreteModel: scipy's matrix exponential failed "
+                            f"(error code {info})")
             E = work[0]
             for _ in range(squarings):
                 E = E @ E

@@ -182,9 +182,6 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
     times = np.arange(steps) * sim.step
     disturbance = scenario.disturbance.evaluate(times)
     pose_ref = scenario.reference.evaluate(times)
-    # per step the log row and the FMU inputs take these as floats: converted at once
-    disturbance_rows, pose_ref_rows = disturbance.tolist(), pose_ref.tolist()
-    time_values = times.tolist()
     cpu = 0.0
     delay = scenario.controller.delay_steps
     pending = deque([np.zeros(4)] * delay)  # torques computed, not yet applied (the delay)
@@ -215,10 +212,10 @@ def _run(scenario, controller: str, out: Path, keep: bool, params: RobotParams |
                     pending.append(res.tau)
                     tau = pending.popleft().tolist()
                     sensed = outputs.tolist()
-                    f_k = disturbance_rows[k]
+                    f_k = disturbance[k].tolist()
                     rows.write([
-                        f"{time_values[k]:.10g}",
-                        float_fields(meas.pose.tolist() + sensed[3:6] + pose_ref_rows[k] + tau
+                        f"{times[k]:.10g}",
+                        float_fields(meas.pose.tolist() + sensed[3:6] + pose_ref[k].tolist() + tau
                                      + meas.wheel_speed.tolist() + meas.theta.tolist() + f_k
                                      + res.f_hat.tolist()),
                         "1" if res.triggered else "0", "1" if res.qp_failed else "0",

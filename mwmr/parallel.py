@@ -146,6 +146,8 @@ def chunks(n: int, workers: int) -> list[range]:
     list of range
         Consecutive, covering ``range(n)``.
     """
+    if workers < 1:
+        raise ValueError(f"chunks: workers must be >= 1, got {workers}")
     out, start = [], 0
     while start < n:
         size = min(MAX_CHUNK, max(1, (n - start) // (4 * workers)))
@@ -236,7 +238,8 @@ def _local_cluster(workers: int) -> Iterator[object]:
     open). The workers' statistical profiler (a stack sample every 10 ms, for the dashboard,
     which no one looks at here) is off; the periodic checks run less often
     (:data:`LOCAL_CLUSTER_INTERVALS`). No thread is inside a log write when a worker is
-    forked (:func:`guard_forks`). An interrupted study's cancelled tasks are not logged.
+    forked (:func:`guard_forks`). :func:`run_many` sets its workers up with
+    :class:`mwmr.local_worker.LocalWorkerPlugin`.
     """
     import dask
     from dask.distributed import LocalCluster
@@ -246,20 +249,12 @@ def _local_cluster(workers: int) -> Iterator[object]:
     method = "fork" if sys.platform == "linux" else "spawn"
     if method == "fork":
         guard_forks()
-    # A study that ends with tasks running (an interrupt) closes the cluster under them: each
-    # worker's state machine would log every cancelled task as a warning. Its errors stay.
-    cancelled = logging.getLogger("distributed.worker.state_machine")
-    level = cancelled.level
-    cancelled.setLevel(logging.ERROR)  # inherited by the workers forked while it holds
-    try:
-        with dask.config.set({"distributed.worker.multiprocessing-method": method,
-                              "distributed.worker.profile.enabled": False,
-                              **LOCAL_CLUSTER_INTERVALS}), \
-                LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                             dashboard_address=":0") as cluster:
-            yield cluster
-    finally:
-        cancelled.setLevel(level)
+    with dask.config.set({"distributed.worker.multiprocessing-method": method,
+                          "distributed.worker.profile.enabled": False,
+                          **LOCAL_CLUSTER_INTERVALS}), \
+            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                         dashboard_address=":0") as cluster:
+        yield cluster
 
 
 def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None = None,
@@ -331,7 +326,7 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
 
     bar = tqdm(total=len(jobs), desc=desc, unit="run", disable=not progress)
     try:
-        if scheduler is None and (workers == 1 or len(jobs) == 1):
+        if scheduler is None and (workers == 1 or len(jobs) <= 1):
             for i, a in enumerate(args):
                 arrived(i, task(*a[:4], str(fmu), a[4]))
             return finished()
@@ -345,11 +340,15 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
                 raise SchedulerError(f"--scheduler {scheduler}: cannot connect "
                                      f"({exc})") from None
             stack.callback(client.close)  # before the cluster's
+            if scheduler is None:
+                from mwmr.local_worker import LocalWorkerPlugin
+
+                client.register_plugin(LocalWorkerPlugin())
             # The FMU's bytes go with each job (41 kB): a job depends on nothing a worker
             # holds, so a worker that dies loses no other job's inputs.
             plant = PlantFMU.read(fmu)
 
-            def submit(part: range):
+            def submit(part: range) -> object:
                 future = client.submit(_run_chunk, task, [args[i] for i in part], plant,
                                        pure=False)
                 futures[future] = part

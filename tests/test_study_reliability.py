@@ -59,19 +59,22 @@ def test_interrupted_study_keeps_its_trials_and_resume_finishes_it(tmp_path):
 
 
 def test_interrupted_study_on_two_workers_ends_with_one_line(tmp_path):
-    # the workers' tasks are cancelled under them: no log line per cancelled task
+    # the workers get the interrupt too and their tasks are cancelled under them: no
+    # traceback from a worker, no log line per cancelled task
     out = tmp_path / "mc"
     argv = [sys.executable, "-m", "mwmr.cli", "montecarlo", "lemniscate", "--trials", "40",
             "--controllers", "hetmpc", "--workers", "2", "--quiet", "--out", str(out),
             "--set", "simulation.duration=60"]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # its own process group, signalled whole: what Ctrl-C in a terminal does
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         trials = out / "trials.csv"
         if trials.exists() and len(trials.read_text().splitlines()) >= 5:
             break
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert err.splitlines() == ["mwmr: interrupted; logs written so far are on disk"], err
@@ -139,6 +142,9 @@ def test_chunks_cover_the_jobs_and_shrink_to_single_jobs():
         assert sizes == sorted(sizes, reverse=True) and sizes[-1] == 1
         assert max(sizes) <= MAX_CHUNK
     assert len(chunks(180, 2)) == 42  # Dask's cost per task paid 42 times, not 180
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        chunks(10, 0)
+    assert run_many([], workers=2, progress=False) == []  # no cluster for no jobs
 
 
 def test_every_trial_failing_still_gives_a_summary_and_a_figure(tmp_path, capsys):

@@ -176,7 +176,8 @@ class EKFObserver(DisturbanceObserver):
     def _update(self, z_prev: np.ndarray, z_new: np.ndarray, w: np.ndarray,
                 dt: float) -> np.ndarray:
         ekf = self.ekf
-        if self._noise is None or self._noise[0] != dt:  # one dt per run: Q built once
+        # one dt per run: Q built once (q_f and q_pose are the constructor's)
+        if self._noise is None or self._noise[0] != dt:
             self._noise = (dt, self.process_noise(dt))
         ekf.Q = self._noise[1]
         ekf.predict(u=(w, dt))
