@@ -213,7 +213,7 @@ def main() -> None:
                 steps = m["steps"]
                 bookkeeping = (timer.loop_wall() - timer.controller_wall
                                - timer.fmu_wall) / steps
-                observer = m["observer_cpu_s"] / (steps - 1) * 1e6 if "-" in name else 0.0
+                observer = m["observer_cpu_s"] / (steps - 1) * 1e6  # 0 without one
                 rows.append((m["wall_s"], m["controller_cpu_s"], median_us(timer.idle),
                              observer, median_us(timer.solving), median_us(timer.solver),
                              bookkeeping * 1e6))

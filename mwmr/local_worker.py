@@ -1,5 +1,5 @@
-"""The setup of a local Dask cluster's workers (imported where a study starts one: it imports
-Dask's plugin interface)."""
+"""The setup of a local Dask cluster's workers (:func:`mwmr.parallel._local_cluster` imports
+it where it starts one: it imports Dask's plugin interface)."""
 
 from __future__ import annotations
 

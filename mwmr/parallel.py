@@ -238,13 +238,14 @@ def _local_cluster(workers: int) -> Iterator[object]:
     open). The workers' statistical profiler (a stack sample every 10 ms, for the dashboard,
     which no one looks at here) is off; the periodic checks run less often
     (:data:`LOCAL_CLUSTER_INTERVALS`). No thread is inside a log write when a worker is
-    forked (:func:`guard_forks`). :func:`run_many` sets its workers up with
-    :class:`mwmr.local_worker.LocalWorkerPlugin`.
+    forked (:func:`guard_forks`). Every worker, a restarted one too, is set up by
+    :class:`mwmr.local_worker.LocalWorkerPlugin` (Ctrl-C).
     """
     import dask
     from dask.distributed import LocalCluster
 
     import mwmr.master  # noqa: F401  (the task's modules, inherited by forked workers)
+    from mwmr.local_worker import LocalWorkerPlugin
 
     method = "fork" if sys.platform == "linux" else "spawn"
     if method == "fork":
@@ -253,7 +254,7 @@ def _local_cluster(workers: int) -> Iterator[object]:
                           "distributed.worker.profile.enabled": False,
                           **LOCAL_CLUSTER_INTERVALS}), \
             LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                         dashboard_address=":0") as cluster:
+                         dashboard_address=":0", plugins={LocalWorkerPlugin()}) as cluster:
         yield cluster
 
 
@@ -340,10 +341,6 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
                 raise SchedulerError(f"--scheduler {scheduler}: cannot connect "
                                      f"({exc})") from None
             stack.callback(client.close)  # before the cluster's
-            if scheduler is None:
-                from mwmr.local_worker import LocalWorkerPlugin
-
-                client.register_plugin(LocalWorkerPlugin())
             # The FMU's bytes go with each job (41 kB): a job depends on nothing a worker
             # holds, so a worker that dies loses no other job's inputs.
             plant = PlantFMU.read(fmu)

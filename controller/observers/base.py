@@ -50,6 +50,9 @@ __all__ = [
 ]
 
 
+_TWO_PI = 2.0 * math.pi
+
+
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     """Angle(s) mapped to ``[-pi, pi)``.
 
@@ -61,9 +64,6 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     if isinstance(angle, float):
         return (angle + math.pi) % _TWO_PI - math.pi
     return (np.asarray(angle) + np.pi) % _TWO_PI - np.pi
-
-
-_TWO_PI = 2.0 * math.pi
 
 
 def substep_fractions(substeps: int) -> list[tuple[float, float]]:
