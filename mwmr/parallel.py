@@ -354,18 +354,26 @@ def run_many(jobs: list[Job], workers: int | None = None, scheduler: str | None 
             futures: dict[object, range] = {}
             threads = sum(client.nthreads().values()) or 1
             pending = as_completed([submit(part) for part in chunks(len(args), threads)])
+            # The jobs of a task whose worker died too often run again one task each, one at
+            # a time: the job that kills its worker shares it with none of them.
+            again: list[int] = []
+            alone = None  # the future of the one running
             for future in pending:
                 part = futures.pop(future)
+                if future is alone:
+                    alone = None
                 try:
-                    results_of_part = future.result()
+                    for i, result in zip(part, future.result(), strict=True):
+                        arrived(i, result)
                 except KilledWorker as exc:
-                    if len(part) > 1:  # find the job that kills its worker: one per task
-                        for i in part:
-                            pending.add(submit(range(i, i + 1)))
-                        continue
-                    results_of_part = [_lost(exc)]
-                for i, result in zip(part, results_of_part, strict=True):
-                    arrived(i, result)
+                    if len(part) > 1:
+                        again.extend(part)
+                    else:
+                        arrived(part.start, _lost(exc))
+                if alone is None and again:
+                    job = again.pop(0)
+                    alone = submit(range(job, job + 1))
+                    pending.add(alone)
             return finished()
     finally:
         bar.close()

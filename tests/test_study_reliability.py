@@ -115,9 +115,10 @@ def test_a_job_that_keeps_killing_its_worker_fails_alone(tmp_path):
 
 def test_a_task_of_several_jobs_that_kills_its_worker_is_split_into_single_jobs(tmp_path):
     # 16 jobs on 2 workers: the first Dask task runs jobs 0 and 1 (chunks). When job 1 has
-    # killed its worker, the task is split into one task per job: job 0 runs again on its
-    # own and succeeds; job 1 fails alone. With allowed-failures 0 a job that Dask had
-    # queued on the dying worker fails with it (Dask's own rule, also for single jobs).
+    # killed its worker, the task is split into one task per job, run one at a time: job 0
+    # runs again on its own and succeeds; job 1 fails alone. With allowed-failures 0 a job
+    # of another task that Dask had queued on the dying worker fails with it (Dask's own
+    # rule, also for single jobs).
     scenario = load_scenario("lemniscate", ["simulation.duration=1"])
     jobs = [Job(scenario, "smo-hetmpc"), Job(scenario, "mpc"),
             *[Job(scenario, "hetmpc")] * 14]
