@@ -24,7 +24,7 @@ __all__ = ["Kernel", "Parameters", "load_kernel"]
 
 SOURCES = tuple(Path(__file__).resolve().parent / name
                 for name in ("condense.c", "parameters.c"))
-CFLAGS = ("-std=c11", "-O3", "-shared", "-fPIC", "-fvisibility=hidden")
+CFLAGS = ("-std=c11", "-O3", "-ffp-contract=off", "-shared", "-fPIC", "-fvisibility=hidden")
 """The build's flags (no -Werror: a newer compiler's new warning must not disable the fast
 path on a user's machine; the tests compile the sources with every warning an error)."""
 FUNCTIONS = ("mwmr_condense", "mwmr_accept", "mwmr_whole", "mwmr_whole_back",

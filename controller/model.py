@@ -196,7 +196,8 @@ class DiscreteModel:
 
     ``"zoh-closed"`` is not the default: rounding-level differences in the first torques
     change SMO-HETMPC's run through the switching term ``K3 sgn(s)`` of eq. (28) at
-    ``s ~ 0`` (docs/design.md §4.2a).
+    ``s ~ 0``, and with it the DAQP path would not reproduce the reference path's Table 1
+    (docs/design.md §4.2a).
 
     Parameters
     ----------
@@ -226,6 +227,7 @@ class DiscreteModel:
         # "zoh-closed": the yaw channel is constant; the planar one acts on vx + i vy
         e3, p13, p23 = (z.real for z in _phi_functions(complex(-float(v[2]) * self.T), self.T))
         self._z0 = b0[0] + 1j * b0[1]
+        self._z0_wheels = self._z0.tolist()
         self._g0 = np.eye(N_X)
         self._g0[2, 5], self._g0[5, 5] = p13, e3
         self._h0 = np.zeros((N_X, N_U))
@@ -301,8 +303,12 @@ class DiscreteModel:
         G[0, 3], G[0, 4], G[1, 3], G[1, 4] = p1.real, -p1.imag, p1.imag, p1.real
         G[3, 3], G[3, 4], G[4, 3], G[4, 4] = e.real, -e.imag, e.imag, e.real
         H = self._h0.copy()
-        H[0:2] = (p2 * turn * self._z0).view(float).reshape(N_U, 2).T
-        H[3:5] = (p1 * turn * self._z0).view(float).reshape(N_U, 2).T
+        # per wheel in Python's complex arithmetic, as the kernel does it: numpy's complex
+        # multiply fuses multiply-adds where the CPU has them, which changes the last bit
+        a2, a1 = p2 * turn, p1 * turn
+        for w, z0 in enumerate(self._z0_wheels):
+            h2, h1 = a2 * z0, a1 * z0
+            H[0, w], H[1, w], H[3, w], H[4, w] = h2.real, h2.imag, h1.real, h1.imag
         return G, H
 
 

@@ -305,8 +305,9 @@ def test_kernel_parameters_match_the_python_equations(discretization: str, step:
     # The parameter values the kernel writes (controller/parameters.c) against the Python
     # equations: DiscreteModel (zoh-closed and euler: the kernel's copies, to 1e-12,
     # zoh-closed on both branches of phi1, phi2: |z| >= 0.1 at T = 0.1, the series at
-    # T = 0.02; zoh: computed in Python, bit for bit), disturbance_offset and
-    # tracked_reference; a non-finite input writes nothing and is reported.
+    # T = 0.02, and bit for bit: the same complex arithmetic, no fused multiply-adds; zoh:
+    # computed in Python, bit for bit), disturbance_offset and tracked_reference; a
+    # non-finite input writes nothing and is reported.
     mpc = MPC(RobotParams(), MPCSettings(solver="DAQP", discretization=discretization), step)
     v_xy, gyro = mpc._model.closed_form_constants()[:2]
     rng = np.random.default_rng(3)
@@ -324,7 +325,7 @@ def test_kernel_parameters_match_the_python_equations(discretization: str, step:
         assert (abs(complex(-v_xy * step, gyro * x0[5] * step)) < 0.1) == (step != 0.1)
         for view, value in zip(mpc.condensed.views, expected, strict=True):
             np.testing.assert_allclose(view, value, rtol=1e-12, atol=1e-12)
-        if discretization == "zoh":
+        if discretization != "euler":
             np.testing.assert_array_equal(mpc.condensed.views[0], G)
             np.testing.assert_array_equal(mpc.condensed.views[1], H)
     before = mpc.condensed.theta.copy()
