@@ -172,7 +172,6 @@ class TrackingController:
         #: CPU time [s] spent in MPC solves and in observer updates since :meth:`reset`
         self.solve_cpu_s = self.observer_cpu_s = 0.0
         self._sequence: np.ndarray | None = None
-        self._predicted: np.ndarray | None = None
         self._sequence_start = 0
         self._u_prev = np.zeros(4)
         self._f_hat = np.zeros(3)
@@ -182,7 +181,7 @@ class TrackingController:
         self.trigger.reset()
         if self.observer is not None:
             self.observer.reset(measurement.pose)
-        self._sequence = self._predicted = None
+        self._sequence = None
         self._u_prev = np.zeros(4)
         self._f_hat = np.zeros(3)
         self.qp_failures = self.qp_attempts = self.observer_failures = 0
@@ -231,9 +230,10 @@ class TrackingController:
         error = x - self._grid.rows(k, self._ahead)[0]
         index = k - self._sequence_start
         prediction_error = None
-        if (self.trigger.reads_prediction and self._predicted is not None
-                and index < len(self._predicted)):
-            prediction_error = x - self._predicted[index]
+        if self.trigger.reads_prediction and self._sequence is not None:
+            predicted = self.continuation.predicted(index)
+            if predicted is not None:
+                prediction_error = x - predicted
         triggered = qp_failed = False
         solve_ms = None
         if self.trigger.decide(k, error, prediction_error):
@@ -246,11 +246,11 @@ class TrackingController:
             self.last_qp_status = solution.status
             solve_ms = solution.solve_ms
             if solution.ok:
-                self._sequence, self._predicted = solution.u, solution.x_pred
+                self._sequence = solution.u
                 self._sequence_start = k
-                if self.trigger.max_interval > self.horizon:
-                    longer = self._grid.rows(k + 1, self.trigger.max_interval)
-                    self._predicted = self.continuation.begin(solution, longer)
+                longer = (self._grid.rows(k + 1, self.trigger.max_interval)
+                          if self.trigger.max_interval > self.horizon else None)
+                self.continuation.begin(solution, longer)
             else:
                 qp_failed = True
                 self.qp_failures += 1

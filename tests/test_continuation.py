@@ -92,6 +92,26 @@ def test_max_interval_equal_to_the_horizon_changes_nothing(controller):
     assert base[cols].equals(same[cols])
 
 
+def test_the_law_is_set_up_only_for_intervals_that_run_past_the_horizon(monkeypatch):
+    """The DARE of the terminal LQR (about 1 ms) is solved for the intervals that reach a step
+    past Np = 5 alone, not at every solve: of ESO-ETMPC's 23 intervals in 20 s, 7 (its
+    prediction-error trigger ends most of them within the horizon)."""
+    starts = []
+    original = TerminalLQR._start
+
+    def counted(self, solution):
+        starts.append(solution)
+        original(self, solution)
+
+    monkeypatch.setattr(TerminalLQR, "_start", counted)
+    log = short("eso-etmpc", "trigger.max_interval=25",
+                "trigger.continuation='terminal-lqr'").log
+    solves = np.flatnonzero(log.triggered.to_numpy())
+    intervals = np.diff(np.r_[solves, len(log)])
+    past = np.count_nonzero(intervals > 5)
+    assert 0 < past < len(solves) and len(starts) == past
+
+
 def test_terminal_lqr_beyond_the_horizon_on_the_paper_lemniscate():
     """Np = 5: SMO-HETMPC with intervals up to 20 steps under the terminal LQR solves at most
     160 times and tracks within IAE 1.3 / 1.0 (lengthening the horizon to 10 instead: 169
