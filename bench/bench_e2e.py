@@ -61,6 +61,8 @@ class StepTimer:
         step, outputs, fmu_step = (compose.TrackingController.step,
                                    instance.PlantInstance.outputs, instance.PlantInstance.step)
         write = master.RowWriter.write
+        #: the unwrapped step and log write (``parts`` wraps these, not the timer's wrappers)
+        self.step, self.write = step, write
         timer = self
 
         def timed_write(writer, row):
@@ -121,7 +123,7 @@ def median_us(values: list[float]) -> float:
     return float(np.median(values)) * 1e6 if values else float("nan")
 
 
-def parts(scenario, name: str, fmu) -> dict[str, float]:
+def parts(scenario, name: str, fmu, timer: StepTimer) -> dict[str, float]:
     """Median wall time [us] of the parts of the steps without a solve, from one run with
     wrappers (the ``--parts`` table); ``step rest`` is the step minus its timed parts."""
     times: dict[str, list[float]] = {}
@@ -141,8 +143,9 @@ def parts(scenario, name: str, fmu) -> dict[str, float]:
         def __init__(self, friction):
             self.feedforward = timed(friction.feedforward, "feed-forward")
 
-    build, step = master.build_controller, compose.TrackingController.step
-    measure, write = master.Sensors.measure, master.RowWriter.write
+    build, measure = master.build_controller, master.Sensors.measure
+    step, write = timer.step, timer.write  # the originals, not the timer's wrappers
+    installed = compose.TrackingController.step, master.RowWriter.write
     solved: list[bool] = []
 
     def instrumented(*args, **kwargs):
@@ -167,8 +170,8 @@ def parts(scenario, name: str, fmu) -> dict[str, float]:
     try:
         run_scenario(scenario, name, progress=False, fmu=fmu)
     finally:
-        master.build_controller, compose.TrackingController.step = build, step
-        master.Sensors.measure, master.RowWriter.write = measure, write
+        master.build_controller, master.Sensors.measure = build, measure
+        compose.TrackingController.step, master.RowWriter.write = installed
     idle = [k for k, s in enumerate(solved) if not s and k > 0]
     first = {"observer update": 1, "log write": -1}  # no update at k = 0; the header row
     result = {label: median_us([v[k - first.get(label, 0)] for k in idle])
@@ -224,7 +227,7 @@ def main() -> None:
                   f"{idle:>9.0f}{observer:>8.0f}{solving:>14.0f}{solver_us:>10.0f}"
                   f"{solving / solver_us:>7.1f}{master_us:>10.0f}{idle + master_us:>12.0f}")
             if args.parts:
-                breakdowns[name, solver] = parts(scenario, name, fmu)
+                breakdowns[name, solver] = parts(scenario, name, fmu, timer)
     if breakdowns:
         labels = ("observer update", "trigger", "feed-forward", "step rest", "step",
                   "sensors", "log write")

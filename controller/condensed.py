@@ -36,7 +36,8 @@ DAQP_INF = 1e30
 """DAQP's infinite bound."""
 
 REDUCED_COST_TOL = 1e-9
-"""Relative tolerance on the reduced costs of the fixed slacks (see ``CondensedQP.solve``)."""
+"""Relative tolerance on the reduced costs of the fixed slacks (see
+``CondensedQP.solve_written``; tested in ``condense.c``'s ``mwmr_accept``)."""
 
 KERNEL_CHECK_TOL = 1e-9
 """Largest relative difference between the kernel's QP and CVXPY's data accepted at
@@ -306,10 +307,10 @@ class CondensedQP:
         point("cq_i", cq_i.astype(np.int32))
         point("cq_j", cq_j.astype(np.int32))
         point("cq_v", cost_quad[cq_i, cq_j].copy())
-        self.theta = point("theta", self.theta)
-        self._b = point("b", np.zeros(map_b.shape[0]))
+        point("theta", self.theta)
+        point("b", np.zeros(map_b.shape[0]))
         point("g_rhs", np.zeros(nx))
-        self._qw = point("qw", np.zeros(nw))
+        point("qw", np.zeros(nw))
         self._j2 = point("j2", j2)
         # DAQP's data of the fixed-slack QP and of the whole QP (simple bounds first), its
         # solutions, the result

@@ -179,9 +179,7 @@ class Hold(Continuation):
 
 
 class TerminalLQR(Continuation):
-    """The discrete LQR law of the solve's model and the MPC's weights (module docstring).
-
-    """
+    """The discrete LQR law of the solve's model and the MPC's weights (module docstring)."""
 
     name = "terminal-lqr"
 

@@ -235,7 +235,8 @@ class DiscreteModel:
 
     def closed_form_constants(self) -> tuple[float, float, np.ndarray, np.ndarray, np.ndarray]:
         """The constants of ``"zoh-closed"`` (above), for its compiled copy
-        (``controller/parameters.c``, tested against :meth:`__call__`).
+        (``controller/parameters.c``, tested against :meth:`__call__`); the kernel's
+        ``"euler"`` uses ``c`` and ``z0`` too, with its own ``G0, H0`` (``G, H`` at 0).
 
         Returns
         -------
