@@ -45,6 +45,8 @@ SETTINGS = {
     "default": {},
     "RK4 1 ms": {"rel_tol": 0.0, "h_max": 1e-3},
 }
+
+
 def moving(k: int) -> list[float]:
     """Torques within 2 N m that keep the robot moving, small disturbances."""
     t = k * T

@@ -81,8 +81,9 @@ class FrictionModel:
         The rows of the chosen model (for its ``geometry``).
     fallback : FrictionModel or None
         The Coulomb model, when BIC chose the Stribeck one (not forced): identification
-        goes on with it if the output-error fit cannot tell ``fs`` from 0 (§6.9); its
-        ``selection`` then says so under ``fallback``.
+        goes on with it if the linear stage did not determine ``fs`` or the output-error
+        fit cannot tell it from 0 (§6.9); its ``selection`` then says so under
+        ``fallback``.
     """
 
     name: str

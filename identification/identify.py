@@ -381,7 +381,8 @@ class _Progress:
 
 @dataclass
 class _ModelFit:
-    """The linear and output-error stages of one friction model (:func:`_fit_model`)."""
+    """The linear and output-error stages of one friction model (:func:`_linear_stage`,
+    :func:`_refined`)."""
 
     lin: LinearEstimate
     uncertain: set[str]
@@ -393,13 +394,11 @@ class _ModelFit:
     nominal_ci: np.ndarray
 
 
-def _fit_model(model: FrictionModel, data: IdentData, fit: IdentData,
-               fixed: dict[str, float], window: int, fw: np.ndarray | None, hold: str,
-               refine: bool, bar: _Progress, timings: dict[str, float], t0: float
-               ) -> _ModelFit:
-    """The linear fit of ``model``'s rows, then (``refine``) the output-error fit from it
-    (``w_s`` refined too for a Stribeck model) and its residual analysis; stage timings go
-    to ``timings`` (the linear stage's from ``t0``)."""
+def _linear_stage(model: FrictionModel, data: IdentData, fixed: dict[str, float],
+                  window: int, timings: dict[str, float], t0: float) -> _ModelFit:
+    """The linear fit of ``model``'s rows and the output-error start it gives (``w_s``
+    fitted too for a Stribeck model that determined ``fs``); its time goes to ``timings``
+    from ``t0``."""
     fixed, geometry = {**fixed, **model.fix}, model.geometry
     lin = fit_linear(model.regressor, fixed=fixed, base=geometry, source=data.source,
                      lag=window)
@@ -415,34 +414,44 @@ def _fit_model(model: FrictionModel, data: IdentData, fit: IdentData,
         start[PARAM_NAMES.index(name)] = defaults[PARAM_NAMES.index(name)]
     fitted = [n for n, e in zip(PARAM_NAMES, lin.estimated, strict=True)
               if e and n not in uncertain]
-    oe_start = dict(zip(PARAM_NAMES, start, strict=True))
     if model.name == "stribeck" and "fs" in fitted:   # w_s refined (§6.9)
-        oe_start["w_s"] = geometry.w_s
         fitted.append("w_s")
-    result = _ModelFit(lin, uncertain, fitted, None, None, start.copy(), lin.ci95.copy(),
-                       lin.ci95.copy())
-    if refine and fitted:
-        bar.stage(STAGES[1])
-        oe = fit_output_error(fit, geometry, oe_start, fitted, fw=fw, hold=hold)
-        timings["output_error_s"] = timings.get("output_error_s", 0.0) + oe.wall_s
-        bar.stage(STAGES[2])
-        t1 = time.perf_counter()
-        idx = oe.segment_index
-        result.oe = oe
-        result.diagnostics = analyse(
-            oe.residuals, fit.tau[idx], np.concatenate([fit.theta[idx], fit.pose[idx]],
-                                                       axis=-1),
-            encoder_step=oe.encoder_step)
-        timings["residual_analysis_s"] = (timings.get("residual_analysis_s", 0.0)
-                                          + time.perf_counter() - t1)
-        if oe.improved:
-            result.final_values, result.final_ci = oe.values.copy(), oe.ci95.copy()
-            result.nominal_ci = oe.ci95_nominal
-    return result
+    return _ModelFit(lin, uncertain, fitted, None, None, start, lin.ci95.copy(),
+                     lin.ci95.copy())
+
+
+def _refined(stage: _ModelFit, model: FrictionModel, fit: IdentData, fw: np.ndarray | None,
+             hold: str, bar: _Progress, timings: dict[str, float]) -> _ModelFit:
+    """``stage`` (of ``model``) with the output-error fit from its linear start and that
+    fit's residual analysis (nothing to fit: unchanged); stage timings go to ``timings``."""
+    if not stage.fitted:
+        return stage
+    geometry = model.geometry
+    oe_start = dict(zip(PARAM_NAMES, stage.final_values, strict=True))
+    if "w_s" in stage.fitted:
+        oe_start["w_s"] = geometry.w_s
+    bar.stage(STAGES[1])
+    oe = fit_output_error(fit, geometry, oe_start, stage.fitted, fw=fw, hold=hold)
+    timings["output_error_s"] = timings.get("output_error_s", 0.0) + oe.wall_s
+    bar.stage(STAGES[2])
+    t1 = time.perf_counter()
+    idx = oe.segment_index
+    stage.oe = oe
+    stage.diagnostics = analyse(
+        oe.residuals, fit.tau[idx], np.concatenate([fit.theta[idx], fit.pose[idx]],
+                                                   axis=-1),
+        encoder_step=oe.encoder_step)
+    timings["residual_analysis_s"] = (timings.get("residual_analysis_s", 0.0)
+                                      + time.perf_counter() - t1)
+    if oe.improved:
+        stage.final_values, stage.final_ci = oe.values.copy(), oe.ci95.copy()
+        stage.nominal_ci = oe.ci95_nominal
+    return stage
 
 
 def _fs_undetermined(stage: _ModelFit) -> str | None:
-    """Why the linear stage of the Stribeck model did not determine ``fs`` (held), or None."""
+    """Why the linear stage of the Stribeck model did not determine ``fs`` (held, or too
+    uncertain to fit), or None."""
     if "fs" in stage.fitted:
         return None
     why = stage.lin.reasons.get("fs")
@@ -483,32 +492,28 @@ def _stages(data: IdentData, fit: IdentData, val: IdentData | None, note: str,
             "phidot - vphi and included in the model (it turns the body under the "
             "wheel-driven velocity)")
     model = select_friction(fit, geometry, fixed, window, fw, forced=friction, hold=hold)
-    stribeck_chosen = model.fallback is not None
-    stage = _fit_model(model, data, fit, fixed, window, fw, hold,
-                       refine and not stribeck_chosen, bar, timings, t0)
-    if stribeck_chosen:
+    stage = _linear_stage(model, data, fixed, window, timings, t0)
+    coulomb = None  # the Coulomb model's refined fit, when the Stribeck term was tested
+    if model.fallback is not None:
         # The Stribeck term the linear stage's BIC chose (errors in the wheel speeds near
         # zero can favour it on a long log) must earn its place: the linear stage must have
         # determined fs, and the output error must tell it from 0 at the Coulomb model's fit
         # (docs/design.md §6.9). Then the Stribeck model is fitted as with --friction
         # stribeck, else the Coulomb fit is the result.
-        coulomb = None
         reason = _fs_undetermined(stage)
         if reason is None and refine:
-            coulomb = _fit_model(model.fallback, data, fit, fixed, window, fw, hold, refine,
-                                 bar, timings, time.perf_counter())
+            coulomb = _refined(_linear_stage(model.fallback, data, fixed, window, timings,
+                                             time.perf_counter()),
+                               model.fallback, fit, fw, hold, bar, timings)
             reason = _fs_from_zero(coulomb, fit, model.geometry, fw)
         if reason is not None:
             notes.append(f"friction model: {reason}, so the Coulomb model is used")
             model = model.fallback
             model.selection["fallback"] = reason
-            if coulomb is None:
-                coulomb = _fit_model(model, data, fit, fixed, window, fw, hold, refine, bar,
-                                     timings, time.perf_counter())
-            stage = coulomb
-        elif refine:
-            stage = _fit_model(model, data, fit, fixed, window, fw, hold, refine, bar,
-                               timings, time.perf_counter())
+            stage = coulomb if coulomb is not None else _linear_stage(
+                model, data, fixed, window, timings, time.perf_counter())
+    if refine and stage is not coulomb:
+        stage = _refined(stage, model, fit, fw, hold, bar, timings)
     fixed, geometry = {**fixed, **model.fix}, model.geometry
     lin, uncertain, oe, diagnostics = stage.lin, stage.uncertain, stage.oe, stage.diagnostics
     final_values, final_ci, nominal_ci = stage.final_values, stage.final_ci, stage.nominal_ci

@@ -217,9 +217,10 @@ def stribeck_column(theta: np.ndarray, dt: float, geometry: RobotParams,
 
 def _friction_filtered(w: np.ndarray, dt: float, geometry: RobotParams, window: int,
                        fine: int, which: slice) -> np.ndarray:
-    """The ``which`` functions of :meth:`plant_fmu.reference.Friction.feedforward_basis` of
-    the SG wheel speeds ``w`` (N, 4), linearly interpolated on a grid ``fine`` times finer
-    than the log and filtered by the acceleration kernel g: (N - 2 half, 4, len(which))."""
+    """The functions ``which`` selects of
+    :meth:`plant_fmu.reference.Friction.feedforward_basis` of the SG wheel speeds ``w``
+    (N, 4), linearly interpolated on a grid ``fine`` times finer than the log and filtered
+    by the acceleration kernel g: (N - 2 half, 4, the functions selected)."""
     half = window // 2
     count = len(w) - 2 * half
     g = acceleration_kernel(window, dt)

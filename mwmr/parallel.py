@@ -80,7 +80,8 @@ class PlantFMU:
 
 def run_job(scenario_data: dict, controller: str, out_dir: str | None,
             params: RobotParams | None, fmu: str | PlantFMU, keep_log: bool) -> dict:
-    """Run one job (also the Dask task): ``{"metrics", "log", "error"}``.
+    """Run one job (a Dask task runs several, :func:`_run_chunk`):
+    ``{"metrics", "log", "error", "fatal"}``.
 
     Parameters
     ----------

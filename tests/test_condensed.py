@@ -336,7 +336,7 @@ def test_kernel_parameters_match_the_python_equations(discretization: str, step:
         np.testing.assert_array_equal(mpc.condensed.theta, before)
 
 
-def test_kernel_sources_compile_without_warnings(tmp_path) -> None:
+def test_kernel_sources_compile_without_warnings() -> None:
     """The kernel is built without -Werror on users' machines; here every warning fails."""
     cmd = [*find_compiler(), "-std=c11", "-O2", "-fsyntax-only", "-Wall", "-Wextra", "-Werror",
            "-Wpedantic", *map(str, SOURCES)]

@@ -126,7 +126,7 @@ def _check_close(states: np.ndarray, ref: np.ndarray) -> None:
 
 
 @pytest.mark.parametrize(("variant", "friction"), [(0, {}), (1, {"fs": 0.08, "w_s": 0.3})])
-def test_sticking_and_reversing_wheels_match_reference(make_plant, excitation, variant: int,
+def test_sticking_and_reversing_wheels_match_reference(make_plant, variant: int,
                                                        friction: dict) -> None:
     """20 s at the default settings: the tests' reversing excitation with two 4 s windows of
     torques below friction. The robot coasts to a creep in each (Rosenbrock), then moves
